@@ -1,0 +1,56 @@
+"""One factory opens every device from a string; backends are imported only when asked for.
+
+Schemes (module:Class, imported lazily so a missing vendor library breaks only its backend):
+  diffdrive+sim://          a simulated robot straight on its plant (no wire protocol)
+  epuck:///dev/rfcomm0      e-puck over a serial device (Bluetooth rfcomm, USB, pty)
+  epuck+tcp://HOST:PORT     e-puck over TCP (a serial bridge or the e-puck2 WiFi port 1000)
+  epuck+fake://             a protocol-exact fake e-puck on a pty, backed by a plant
+  scara+canopen://IFACE/CHANNEL?nodes=1,2   SCARA motion card over CAN (CiA 402)
+  scara+fake://             the same driver against simulated CiA 402 drives on a virtual bus
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from drivers.base import Device, DeviceURL
+
+_REGISTRY: dict[str, str] = {
+    "diffdrive+sim": "drivers.sim_diffdrive:SimDiffDriveRobot",
+    "epuck": "drivers.epuck:EPuckRobot",
+    "epuck+tcp": "drivers.epuck:EPuckRobot",
+    "epuck+wifi": "drivers.epuck:EPuckRobot",
+    "epuck+fake": "drivers.epuck:EPuckRobot",
+    "scara+canopen": "drivers.scara_canopen:CanopenScara",
+    "scara+fake": "drivers.scara_canopen:CanopenScara",
+}
+
+
+def register_scheme(scheme: str, target: str) -> None:
+    """Add a backend: ``target`` is ``"package.module:Class"``."""
+    _REGISTRY[scheme.lower()] = target
+
+
+def schemes() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def device_class(scheme: str) -> type[Device]:
+    target = _REGISTRY.get(scheme.lower())
+    if target is None:
+        raise ValueError(f"unknown device scheme {scheme!r}; known: {', '.join(schemes())}")
+    module_name, _, cls_name = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ValueError(f"device scheme {scheme!r} needs {module_name}: {exc}") from exc
+    cls: type[Device] = getattr(module, cls_name)
+    return cls
+
+
+def open_device(url: str, *, name: str = "", **context: Any) -> Device:
+    """Build and open the device named by ``url``. ``context``: ``plant=``, ``clock=`` for fakes."""
+    parsed = DeviceURL.parse(url)
+    device = device_class(parsed.scheme).from_url(parsed, name=name or url, **context)
+    return device.open()

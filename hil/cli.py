@@ -1,0 +1,52 @@
+"""The ``hil`` command: run experiments, regenerate reports, and the lab utilities."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from hil.errors import HilError
+
+#: Modules that add their own subcommands with ``register(subparsers)``.
+_PLUGINS = ("hil.cli_run", "hil.cli_epuck", "hil.cli_vision", "hil.cli_scara")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="hil",
+        description="Run published multi-robot control experiments on real robots or on "
+                    "protocol-exact fakes, and compare the results with the papers'.",
+        epilog="Start with: hil run experiments/p1_formation.yaml --backend sim --out results/p1",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in _PLUGINS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:
+                continue  # that part of hil is not installed in this tree
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        code: int = args.func(args)
+        return code
+    except HilError as exc:
+        print(f"hil: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hil: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""YAML files read with line numbers: every value is a ``Node`` that knows its file, line and path.
+
+Validation happens as code reads: ``node["gains"].as_float()`` raises a one-line ``ConfigError``
+``file:line: path: message`` on a missing key or a wrong type; ``check_keys`` rejects unknown keys.
+Values are built by ``yaml.safe_load``'s constructor, so nothing but plain data is accepted.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from hil.errors import ConfigError
+
+_MISSING = object()
+
+
+class Node:
+    """A YAML value with where it came from."""
+
+    def __init__(self, value: Any, *, file: str, line: int, path: str,
+                 children: dict[Any, Node] | list[Node] | None = None) -> None:
+        self.value, self.file, self.line, self.path = value, file, line, path
+        self._children = children
+
+    # errors ------------------------------------------------------------------------------
+    def error(self, message: str, field: str | None = None) -> ConfigError:
+        return ConfigError(message, file=self.file, line=self.line,
+                           field=self.path if field is None else field)
+
+    # navigation --------------------------------------------------------------------------
+    def is_map(self) -> bool:
+        return isinstance(self._children, dict)
+
+    def is_list(self) -> bool:
+        return isinstance(self._children, list)
+
+    def _map(self) -> dict[Any, Node]:
+        if not isinstance(self._children, dict):
+            raise self.error(f"expected a mapping, got {_kind(self.value)}")
+        return self._children
+
+    def _child_path(self, key: Any) -> str:
+        return f"{self.path}.{key}" if self.path else str(key)
+
+    def __contains__(self, key: object) -> bool:
+        return isinstance(self._children, dict) and key in self._children
+
+    def __getitem__(self, key: str) -> Node:
+        children = self._map()
+        if key not in children:
+            raise self.error("missing required field", field=self._child_path(key))
+        return children[key]
+
+    def get(self, key: str, default: Any = _MISSING) -> Node | None:
+        children = self._map()
+        if key in children:
+            return children[key]
+        if default is _MISSING:
+            return None
+        return Node(default, file=self.file, line=self.line, path=self._child_path(key),
+                    children=_wrap_children(default, self.file, self.line,
+                                            self._child_path(key)))
+
+    def keys(self) -> list[Any]:
+        return list(self._map())
+
+    def items(self) -> Iterator[tuple[Any, Node]]:
+        return iter(self._map().items())
+
+    def __iter__(self) -> Iterator[Node]:
+        if not isinstance(self._children, list):
+            raise self.error(f"expected a list, got {_kind(self.value)}")
+        return iter(self._children)
+
+    def __len__(self) -> int:
+        return len(self._children) if self._children is not None else 0
+
+    def check_keys(self, allowed: set[str] | list[str], required: set[str] | list[str] = ()) \
+            -> None:
+        """Reject keys outside ``allowed`` (naming the nearest valid one) and missing ones."""
+        children = self._map()
+        allowed_set = set(allowed)
+        for key, child in children.items():
+            if key not in allowed_set:
+                hint = _nearest(str(key), allowed_set)
+                msg = "unknown key" + (f" (did you mean '{hint}'?)" if hint else "")
+                raise child.error(msg, field=self._child_path(key))
+        for key in required:
+            if key not in children:
+                raise self.error("missing required field", field=self._child_path(key))
+
+    # typed reads -------------------------------------------------------------------------
+    def as_str(self, choices: list[str] | set[str] | None = None) -> str:
+        if not isinstance(self.value, str):
+            raise self.error(f"expected a string, got {_kind(self.value)}")
+        if choices is not None and self.value not in choices:
+            raise self.error(f"'{self.value}' is not one of {', '.join(sorted(choices))}")
+        return self.value
+
+    def as_bool(self) -> bool:
+        if not isinstance(self.value, bool):
+            raise self.error(f"expected true or false, got {_kind(self.value)}")
+        return self.value
+
+    def as_float(self, *, min: float | None = None, max: float | None = None,
+                 positive: bool = False) -> float:
+        v = self.value
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise self.error(f"expected a number, got {_kind(v)}")
+        v = float(v)
+        if not math.isfinite(v):
+            raise self.error("expected a finite number")
+        if positive and v <= 0:
+            raise self.error(f"must be > 0, got {v:g}")
+        if min is not None and v < min:
+            raise self.error(f"must be >= {min:g}, got {v:g}")
+        if max is not None and v > max:
+            raise self.error(f"must be <= {max:g}, got {v:g}")
+        return v
+
+    def as_int(self, *, min: int | None = None, max: int | None = None) -> int:
+        v = self.value
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(f"expected an integer, got {_kind(v)}")
+        if min is not None and v < min:
+            raise self.error(f"must be >= {min}, got {v}")
+        if max is not None and v > max:
+            raise self.error(f"must be <= {max}, got {v}")
+        return v
+
+    def as_floats(self, length: int | None = None) -> list[float]:
+        """A list of numbers, optionally of a fixed length."""
+        items = list(self)
+        if length is not None and len(items) != length:
+            raise self.error(f"expected {length} numbers, got {len(items)}")
+        return [item.as_float() for item in items]
+
+    def as_list(self) -> list[Node]:
+        return list(self)
+
+    def plain(self) -> Any:
+        """The plain Python value (dicts, lists, scalars)."""
+        return self.value
+
+
+def _kind(value: Any) -> str:
+    if value is None:
+        return "nothing (null)"
+    if isinstance(value, bool):
+        return f"a boolean ({value})"
+    if isinstance(value, int | float):
+        return f"a number ({value})"
+    if isinstance(value, str):
+        return f"a string ('{value}')"
+    if isinstance(value, list):
+        return "a list"
+    if isinstance(value, dict):
+        return "a mapping"
+    return type(value).__name__
+
+
+def _nearest(word: str, options: set[str]) -> str | None:
+    import difflib
+
+    close = difflib.get_close_matches(word, sorted(options), n=1, cutoff=0.6)
+    return close[0] if close else None
+
+
+def _wrap_children(value: Any, file: str, line: int, path: str) -> dict[Any, Node] | \
+        list[Node] | None:
+    if isinstance(value, dict):
+        return {k: Node(v, file=file, line=line, path=f"{path}.{k}" if path else str(k),
+                        children=_wrap_children(v, file, line, f"{path}.{k}" if path else str(k)))
+                for k, v in value.items()}
+    if isinstance(value, list):
+        return [Node(v, file=file, line=line, path=f"{path}[{i}]",
+                     children=_wrap_children(v, file, line, f"{path}[{i}]"))
+                for i, v in enumerate(value)]
+    return None
+
+
+class _Loader(yaml.SafeLoader):
+    pass
+
+
+def _build(node: yaml.Node, loader: _Loader, file: str, path: str) -> Node:
+    line = node.start_mark.line + 1
+    if isinstance(node, yaml.MappingNode):
+        loader.flatten_mapping(node)
+        children: dict[Any, Node] = {}
+        for key_node, value_node in node.value:
+            key = loader.construct_object(key_node, deep=True)
+            if not isinstance(key, str | int | float):
+                raise ConfigError("mapping keys must be plain strings or numbers",
+                                  file=file, line=key_node.start_mark.line + 1, field=path)
+            if key in children:
+                raise ConfigError("duplicate key", file=file, line=key_node.start_mark.line + 1,
+                                  field=f"{path}.{key}" if path else str(key))
+            child_path = f"{path}.{key}" if path else str(key)
+            children[key] = _build(value_node, loader, file, child_path)
+        return Node({k: c.value for k, c in children.items()}, file=file, line=line, path=path,
+                    children=children)
+    if isinstance(node, yaml.SequenceNode):
+        items = [_build(n, loader, file, f"{path}[{i}]") for i, n in enumerate(node.value)]
+        return Node([c.value for c in items], file=file, line=line, path=path, children=items)
+    return Node(loader.construct_object(node, deep=True), file=file, line=line, path=path)
+
+
+def load_text(text: str, file: str = "<string>") -> Node:
+    """Parse YAML text into a ``Node`` tree; syntax errors become one-line ``ConfigError``s."""
+    loader = _Loader(text)
+    try:
+        root = loader.get_single_node()
+        if root is None:
+            raise ConfigError("the file is empty", file=file, line=1)
+        return _build(root, loader, file, "")
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark
+        line = mark.line + 1 if mark is not None else None
+        raise ConfigError(f"YAML syntax: {exc.problem}", file=file, line=line) from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"YAML: {exc}", file=file) from None
+    finally:
+        loader.dispose()
+
+
+def load_file(path: str | Path) -> Node:
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError("no such file", file=str(p)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read: {exc}", file=str(p)) from None
+    return load_text(text, str(p))

@@ -1,0 +1,27 @@
+"""Studies: one module per paper, turning an experiment file into agents, plants and metrics.
+
+A new paper is one new module here plus its YAML under ``experiments/``; the runner is generic.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from hil.studies.base import Study
+
+_REGISTRY: dict[str, str] = {
+    "p1_formation": "hil.studies.p1_formation:P1Formation",
+    "p3_scara": "hil.studies.p3_scara:P3Scara",
+}
+
+
+def study_names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def get_study(name: str) -> Study:
+    target = _REGISTRY[name]
+    module_name, _, cls_name = target.partition(":")
+    cls = getattr(importlib.import_module(module_name), cls_name)
+    study: Study = cls()
+    return study

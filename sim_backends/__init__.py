@@ -1,0 +1,1 @@
+"""Plant models: pure physics, deterministic given a seed. Imports nothing of hil/drivers/vision."""

@@ -1,0 +1,1 @@
+"""Camera sources, the marker tracker, calibration and the synthetic camera."""
