@@ -77,6 +77,9 @@ class Node:
             raise self.error(f"expected a list, got {_kind(self.value)}")
         return iter(self._children)
 
+    def __bool__(self) -> bool:
+        return True  # a present node is truthy whatever its value (``if node:`` means present)
+
     def __len__(self) -> int:
         return len(self._children) if self._children is not None else 0
 

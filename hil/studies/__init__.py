@@ -15,6 +15,11 @@ _REGISTRY: dict[str, str] = {
 }
 
 
+def register_study(name: str, target: str) -> None:
+    """Add a study: ``target`` is ``"package.module:Class"`` (imported when first used)."""
+    _REGISTRY[name] = target
+
+
 def study_names() -> list[str]:
     return sorted(_REGISTRY)
 

@@ -1,0 +1,73 @@
+"""``hil run`` and ``hil report``: run an experiment file, or redo a result folder's report."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from hil.experiment import load_experiment
+from hil.report import format_report, make_plots, regenerate
+from hil.runner import Runner, RunOptions
+
+
+def register(sub: Any) -> None:
+    run = sub.add_parser(
+        "run", help="run an experiment (every case under every controller)",
+        description="Run an experiment file: every case under every controller, each in its own "
+                    "result folder, then print our metrics beside the paper's and draw the "
+                    "plots. Exit code 0: completed and every paper check passed; 1: a check "
+                    "failed or a run failed; 2: bad input; 130: interrupted.")
+    run.add_argument("experiment", type=Path, help="experiment YAML, e.g. "
+                     "experiments/p1_formation.yaml")
+    run.add_argument("--backend", choices=("sim", "hardware"), default="sim",
+                     help="sim: protocol-level fakes on simulated plants (default); hardware: "
+                          "the devices named in --lab")
+    run.add_argument("--lab", type=Path, help="lab file naming each robot's device (hardware)")
+    run.add_argument("--out", type=Path, help="result folder (default results/<experiment>)")
+    run.add_argument("--seed", type=int, help="override the experiment's seed")
+    run.add_argument("--realtime", action="store_true",
+                     help="pace the simulated backend by the wall clock, as the lab runs")
+    run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                     help="progress bar (default: only on a terminal)")
+    run.set_defaults(func=_run)
+
+    rep = sub.add_parser("report", help="recompute metrics, checks and plots of a result folder",
+                         description="Regenerate summary.json's metrics and checks and the "
+                                     "plots from a result folder's recorded tables.")
+    rep.add_argument("folder", type=Path)
+    rep.set_defaults(func=_report)
+
+
+def _exit_code(summary: dict[str, Any]) -> int:
+    if summary["status"] == "interrupted":
+        return 130
+    if summary["status"] != "completed":
+        return 1
+    return 0 if all(c["passed"] for c in summary["checks"]) else 1
+
+
+def _run(args: argparse.Namespace) -> int:
+    exp = load_experiment(args.experiment)
+    out = args.out or Path("results") / exp.name
+    runner = Runner(exp, RunOptions(backend=args.backend, out=out, seed=args.seed,
+                                    realtime=args.realtime, lab=args.lab,
+                                    progress=args.progress))
+    summary = runner.run()
+    print(format_report(summary))
+    if not args.no_plots:
+        plots = make_plots(exp, out, summary)
+        if plots:
+            print(f"\nplots: {', '.join(str(p) for p in plots)}")
+    print(f"results: {out}/ (summary.json, <case>-<controller>/states.csv, commands.csv, "
+          "events.csv, recording.mcap)")
+    return _exit_code(summary)
+
+
+def _report(args: argparse.Namespace) -> int:
+    summary, plots = regenerate(args.folder)
+    print(format_report(summary))
+    if plots:
+        print(f"\nplots: {', '.join(str(p) for p in plots)}")
+    return _exit_code(summary)

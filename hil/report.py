@@ -1,0 +1,115 @@
+"""Ours beside the paper's: the terminal table, the checks, and the paper-style plots."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from hil.errors import HilError
+from hil.experiment import Experiment, load_experiment
+from hil.recorder import read_run
+from hil.studies.base import RunSpec
+
+
+def _num(value: Any) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    if isinstance(value, int | float):
+        v = float(value)
+        if v == 0:
+            return "0"
+        if abs(v) >= 1000 or abs(v) < 0.01:
+            return f"{v:.3e}"
+        return f"{v:.4g}"
+    return str(value)
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    """One row per run and metric: ours, the paper's, and ours / paper."""
+    rows = [("case", "controller", "metric", "ours", "paper", "ours/paper")]
+    for run in summary.get("runs", []):
+        metrics = run.get("metrics", {})
+        paper = run.get("paper", {})
+        for name in list(metrics) + [n for n in paper if n not in metrics]:
+            ours, ref = metrics.get(name), paper.get(name)
+            ratio = ours / ref if isinstance(ours, int | float) and isinstance(ref, int | float) \
+                and ref != 0 else None
+            rows.append((run["case"], run["controller"], name, _num(ours), _num(ref),
+                         _num(ratio)))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = []
+    for i, row in enumerate(rows):
+        lines.append("  ".join(c.ljust(w) if j < 3 else c.rjust(w)
+                               for j, (c, w) in enumerate(zip(row, widths, strict=True))))
+        if i == 0:
+            lines.append("  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+def format_checks(summary: dict[str, Any]) -> str:
+    lines = []
+    for check in summary.get("checks", []):
+        mark = "PASS" if check["passed"] else "FAIL"
+        lines.append(f"[{mark}] {check['name']}: {check['detail']}")
+    return "\n".join(lines)
+
+
+def format_report(summary: dict[str, Any]) -> str:
+    head = (f"{summary['experiment']} on the {summary['backend']} backend, seed "
+            f"{summary['seed']}: {summary['status']}")
+    parts = [head, "", format_table(summary)]
+    checks = format_checks(summary)
+    if checks:
+        parts += ["", checks]
+    return "\n".join(parts)
+
+
+def make_plots(exp: Experiment, folder: Path, summary: dict[str, Any]) -> list[Path]:
+    data = []
+    for run in summary.get("runs", []):
+        spec = RunSpec(run["case"], run["controller"])
+        run_folder = folder / run.get("folder", spec.label)
+        if (run_folder / "states.csv").exists():
+            data.append(read_run(run_folder, spec))
+    if not data:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    return exp.study.plots(data, folder)
+
+
+def load_summary(folder: Path) -> dict[str, Any]:
+    path = folder / "summary.json"
+    if not path.exists():
+        raise HilError(f"{folder}: no summary.json (is this a hil result folder?)")
+    try:
+        summary: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise HilError(f"{path}:{exc.lineno}: not valid JSON: {exc.msg}") from None
+    return summary
+
+
+def regenerate(folder: Path) -> tuple[dict[str, Any], list[Path]]:
+    """``hil report DIR``: recompute metrics and checks from the tables, redraw the plots."""
+    summary = load_summary(folder)
+    original = Path(summary.get("experiment_file", ""))
+    exp_path = original if original.is_file() else folder / "experiment.resolved.yaml"
+    exp = load_experiment(exp_path)
+    from hil.studies.base import RunResult
+
+    results = []
+    for run in summary.get("runs", []):
+        spec = RunSpec(run["case"], run["controller"])
+        data = read_run(folder / run.get("folder", spec.label), spec)
+        if data.states:
+            run["metrics"] = exp.study.metrics(data)
+        run["paper"] = exp.study.paper_values(spec)
+        if run.get("status", "completed") == "completed":
+            results.append(RunResult(spec, run["metrics"], run["paper"]))
+    failed = [c for c in summary.get("checks", []) if c["name"].endswith("ran to the end")]
+    summary["checks"] = [c.as_dict() for c in exp.study.checks(results)] + failed
+    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return summary, make_plots(exp, folder, summary)

@@ -1,0 +1,78 @@
+"""A minimal study for runner tests: a leader driving straight and a follower that steers its
+speed from the leader's x as delivered by the bus. Every agent records what it received."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from hil.studies.base import AgentLogic, Check, RobotSpec, RunData, RunResult, RunSpec, Study
+from sim_backends.base import World
+from sim_backends.diffdrive import DiffDrive, geometry_for_model
+
+RECEIVED: list[dict[str, Any]] = []
+
+
+class Leader(AgentLogic):
+    def __init__(self, name: str, speed_rad_s: float) -> None:
+        super().__init__(name, (name,))
+        self.speed = speed_rad_s
+
+    def command(self, t_s, states, aux):
+        return {"wheel_left_rad_s": self.speed, "wheel_right_rad_s": self.speed}
+
+
+class Follower(AgentLogic):
+    def __init__(self, name: str, leader: str, gain: float) -> None:
+        super().__init__(name, (name, leader))
+        self.leader, self.gain = leader, gain
+
+    def command(self, t_s, states, aux):
+        lead = states.get(self.leader)
+        RECEIVED.append({"t_s": t_s, "robot": self.robot,
+                         "leader_tick": None if lead is None else lead["tick"],
+                         "leader_x_m": None if lead is None else lead["x_m"]})
+        err = 0.0 if lead is None else lead["x_m"] - states[self.robot]["x_m"] - 0.1
+        w = self.gain * err
+        return {"wheel_left_rad_s": w, "wheel_right_rad_s": w, "err_m": err}
+
+
+class FollowStudy(Study):
+    name = "follow_fixture"
+    sections = ("follow",)
+
+    def configure(self, doc, robots: Mapping[str, RobotSpec]) -> None:
+        node = doc["follow"]
+        node.check_keys(("gain", "speed_rad_s", "controllers"), required=("gain",))
+        self.gain = node["gain"].as_float()
+        sp = node.get("speed_rad_s")
+        self.speed = sp.as_float() if sp else 1.0
+        ctl = node.get("controllers")
+        self.controllers = [c.as_str() for c in ctl] if ctl else ["P"]
+        self.robots = dict(robots)
+
+    def runs(self):
+        return [RunSpec("C1", c) for c in self.controllers]
+
+    def build_world(self, run, rng: np.random.Generator) -> World:
+        world = World()
+        for name, spec in self.robots.items():
+            world.add(name, DiffDrive(geometry_for_model(spec.model), spec.initial["x_m"],
+                                      spec.initial.get("y_m", 0.0), 0.0))
+        return world
+
+    def agents(self, run):
+        return [Leader("L", self.speed), Follower("F", "L", self.gain)]
+
+    def metrics(self, data: RunData):
+        f = data.states["F"]
+        lx = data.states["L"]["x_m"]
+        return {"final_gap_m": float(lx[-1] - f["x_m"][-1]), "ticks": float(len(f["t"]))}
+
+    def paper_values(self, run):
+        return {"final_gap_m": 0.1}
+
+    def checks(self, results: list[RunResult]):
+        return [Check("ran", bool(results), f"{len(results)} runs")]
