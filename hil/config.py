@@ -187,12 +187,18 @@ def _wrap_children(value: Any, file: str, line: int, path: str) -> dict[Any, Nod
     return None
 
 
+_PLAIN_TAGS = ("tag:yaml.org,2002:map", "tag:yaml.org,2002:seq")
+
+
 class _Loader(yaml.SafeLoader):
     pass
 
 
 def _build(node: yaml.Node, loader: _Loader, file: str, path: str) -> Node:
     line = node.start_mark.line + 1
+    if isinstance(node, yaml.MappingNode | yaml.SequenceNode) and node.tag not in _PLAIN_TAGS:
+        raise ConfigError(f"tag {node.tag} is not allowed: plain data only", file=file,
+                          line=line, field=path)
     if isinstance(node, yaml.MappingNode):
         loader.flatten_mapping(node)
         children: dict[Any, Node] = {}

@@ -1,0 +1,112 @@
+"""The bus: per-link delivery schedules, and agents in separate Zenoh sessions on loopback."""
+
+from __future__ import annotations
+
+import pytest
+
+from hil.bus import AgentPort, BusEndpoints, LinkSchedule, RunBus, free_port
+from hil.clock import SimClock
+from tests.study_fixture import Follower
+
+
+def _msg(tick: int, dt: float = 0.1, **q: float) -> dict:
+    return {"robot": "L", "tick": tick, "t_s": tick * dt, **q}
+
+
+def test_delayed_sample_arrives_exactly_tau_later():
+    link = LinkSchedule("L", "F", delay_s=1.0)
+    clock = SimClock()
+    seen = []
+    for k in range(40):
+        link.push(_msg(k, x_m=float(k)))
+        seen.append(link.delivered(clock.now())["tick"])
+        clock.sleep_until((k + 1) * 0.1)
+    # before τ the initial sample stands in; from τ on, tick k sees tick k - 10 exactly
+    assert seen[:11] == [0] * 11
+    assert seen[10:] == list(range(0, 30))
+
+
+def test_jitter_and_drop_are_seeded():
+    def run(seed: int) -> list[int]:
+        link = LinkSchedule("L", "F", delay_s=0.2, jitter_s=0.3, drop=0.2, seed=seed)
+        out = []
+        for k in range(200):
+            link.push(_msg(k))
+            m = link.delivered(k * 0.1)
+            out.append(-1 if m is None else m["tick"])
+        return out
+
+    a, b, c = run(1), run(1), run(2)
+    assert a == b and a != c
+    link = LinkSchedule("L", "F", drop=0.25, seed=5)
+    for k in range(2000):
+        link.push(_msg(k))
+    assert 0.2 < link.dropped / link.received < 0.3
+    # delivered ticks never go backwards even when jitter reorders samples
+    assert all(x <= y for x, y in zip(a, a[1:], strict=False))
+
+
+@pytest.fixture
+def bus():
+    port = free_port()
+    b = RunBus("hil/test-run", BusEndpoints(listen=[f"tcp/127.0.0.1:{port}"]))
+    yield b
+    b.close()
+
+
+def _join(bus: RunBus, port: AgentPort, robots: list[str]) -> None:
+    import time
+
+    for _ in range(2000):
+        for r in robots:
+            bus.put(bus.key("state", r), {"robot": r, "hello": True, "tick": -1, "t_s": 0})
+        if port.states.joined():
+            return
+        time.sleep(0.005)
+    raise AssertionError("agent did not join")
+
+
+def test_follower_command_depends_only_on_what_its_neighbour_published(bus):
+    # the follower runs in its own Zenoh session and subscribes to F and L only
+    agent = Follower("F", "L", gain=2.0)
+    port = AgentPort("F", bus.peer_endpoints(), bus.prefix, state_inputs=agent.state_inputs)
+    try:
+        _join(bus, port, ["F", "L"])
+        commands = []
+        for k, leader_x in enumerate([0.5, 0.9, 0.9]):
+            bus.put(bus.key("state", "F"), {"robot": "F", "tick": k, "t_s": k * 0.1, "x_m": 0.0})
+            bus.put(bus.key("state", "L"), {"robot": "L", "tick": k, "t_s": k * 0.1,
+                                            "x_m": leader_x})
+            # a robot that is not a neighbour publishes wild values: they must not matter
+            bus.put(bus.key("state", "Z"), {"robot": "Z", "tick": k, "t_s": k * 0.1,
+                                            "x_m": 1e6 * (k + 1)})
+            assert port.states.wait_tick(k, 5.0) == []
+            delivered = port.states.delivered(k * 0.1)
+            assert set(delivered) == {"F", "L"}
+            commands.append(agent.command(k * 0.1, delivered, {})["wheel_left_rad_s"])
+        assert commands[0] == pytest.approx(2.0 * (0.5 - 0.1))
+        assert commands[1] == pytest.approx(2.0 * (0.9 - 0.1))
+        assert commands[1] == commands[2]  # Z changed, the neighbour did not: same command
+    finally:
+        port.close()
+
+
+def test_delay_through_two_sessions(bus):
+    port = AgentPort("F", bus.peer_endpoints(), bus.prefix, state_inputs=("F", "L"),
+                     links={"L": {"delay_s": 0.5}})
+    try:
+        _join(bus, port, ["F", "L"])
+        clock = SimClock()
+        got = []
+        for k in range(20):
+            t = clock.now()
+            for r in ("F", "L"):
+                bus.put(bus.key("state", r), {"robot": r, "tick": k, "t_s": t, "x_m": float(k)})
+            assert port.states.wait_tick(k, 5.0) == []
+            d = port.states.delivered(t)
+            got.append((d["F"]["tick"], d["L"]["tick"]))
+            clock.sleep_until((k + 1) * 0.1)
+        assert [f for f, _ in got] == list(range(20))  # own state undelayed
+        assert [lt for _, lt in got][5:] == list(range(15))  # L arrives 0.5 s = 5 ticks later
+    finally:
+        port.close()
