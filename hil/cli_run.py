@@ -18,13 +18,15 @@ def register(sub: Any) -> None:
                     "result folder, then print our metrics beside the paper's and draw the "
                     "plots. Exit code 0: completed and every paper check passed; 1: a check "
                     "failed or a run failed; 2: bad input; 130: interrupted.")
-    run.add_argument("experiment", type=Path, help="experiment YAML, e.g. "
-                     "experiments/p1_formation.yaml")
+    run.add_argument("experiments", type=Path, nargs="+", metavar="EXPERIMENT",
+                     help="experiment YAML file(s), e.g. experiments/p1_formation.yaml")
     run.add_argument("--backend", choices=("sim", "hardware"), default="sim",
                      help="sim: protocol-level fakes on simulated plants (default); hardware: "
                           "the devices named in --lab")
     run.add_argument("--lab", type=Path, help="lab file naming each robot's device (hardware)")
-    run.add_argument("--out", type=Path, help="result folder (default results/<experiment>)")
+    run.add_argument("--out", type=Path,
+                     help="result folder (default results/<experiment>; with several "
+                          "experiments, OUT/<experiment>)")
     run.add_argument("--seed", type=int, help="override the experiment's seed")
     run.add_argument("--realtime", action="store_true",
                      help="pace the simulated backend by the wall clock, as the lab runs")
@@ -49,20 +51,28 @@ def _exit_code(summary: dict[str, Any]) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    exp = load_experiment(args.experiment)
-    out = args.out or Path("results") / exp.name
-    runner = Runner(exp, RunOptions(backend=args.backend, out=out, seed=args.seed,
-                                    realtime=args.realtime, lab=args.lab,
-                                    progress=args.progress))
-    summary = runner.run()
-    print(format_report(summary))
-    if not args.no_plots:
-        plots = make_plots(exp, out, summary)
-        if plots:
-            print(f"\nplots: {', '.join(str(p) for p in plots)}")
-    print(f"results: {out}/ (summary.json, <case>-<controller>/states.csv, commands.csv, "
-          "events.csv, recording.mcap)")
-    return _exit_code(summary)
+    experiments = [load_experiment(path) for path in args.experiments]  # all valid, or none run
+    codes = []
+    for exp in experiments:
+        if args.out is None:
+            out = Path("results") / exp.name
+        else:
+            out = args.out / exp.name if len(experiments) > 1 else args.out
+        runner = Runner(exp, RunOptions(backend=args.backend, out=out, seed=args.seed,
+                                        realtime=args.realtime, lab=args.lab,
+                                        progress=args.progress))
+        summary = runner.run()
+        print(format_report(summary))
+        if not args.no_plots:
+            plots = make_plots(exp, out, summary)
+            if plots:
+                print(f"\nplots: {', '.join(str(p) for p in plots)}")
+        print(f"results: {out}/ (summary.json, <case>-<controller>/states.csv, commands.csv, "
+              "events.csv, recording.mcap)\n")
+        codes.append(_exit_code(summary))
+        if codes[-1] == 130:
+            break
+    return max(codes)
 
 
 def _report(args: argparse.Namespace) -> int:
