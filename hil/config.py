@@ -8,7 +8,7 @@ Values are built by ``yaml.safe_load``'s constructor, so nothing but plain data 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -83,8 +83,7 @@ class Node:
     def __len__(self) -> int:
         return len(self._children) if self._children is not None else 0
 
-    def check_keys(self, allowed: set[str] | list[str], required: set[str] | list[str] = ()) \
-            -> None:
+    def check_keys(self, allowed: Collection[str], required: Collection[str] = ()) -> None:
         """Reject keys outside ``allowed`` (naming the nearest valid one) and missing ones."""
         children = self._map()
         allowed_set = set(allowed)
@@ -98,7 +97,7 @@ class Node:
                 raise self.error("missing required field", field=self._child_path(key))
 
     # typed reads -------------------------------------------------------------------------
-    def as_str(self, choices: list[str] | set[str] | None = None) -> str:
+    def as_str(self, choices: Collection[str] | None = None) -> str:
         if not isinstance(self.value, str):
             raise self.error(f"expected a string, got {_kind(self.value)}")
         if choices is not None and self.value not in choices:
