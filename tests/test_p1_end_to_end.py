@@ -1,0 +1,91 @@
+"""Paper P1 through the whole loop: runner, Zenoh bus, devices, recorder, report.
+
+The command a user runs, checked against the one-loop issue: both cases under CA, NFC and
+ANFFC; the paper's ordering on ITSE and ITAE; identical results from the same seed; the result
+folder; ``hil report`` regenerating the same figures from the recording.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from hil.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+P1 = ROOT / "experiments" / "p1_formation.yaml"
+
+pytestmark = pytest.mark.skipif(not P1.exists(), reason="P1 experiment file not present")
+
+
+@pytest.fixture(scope="module")
+def p1_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("p1")
+    codes = [main(["run", str(P1), "--backend", "sim", "--out", str(base / name),
+                   "--no-progress"]) for name in ("a", "b")]
+    return base, codes
+
+
+def test_completes_every_case_and_controller(p1_runs):
+    base, codes = p1_runs
+    summary = json.loads((base / "a" / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["backend"] == "sim"
+    got = {(r["case"], r["controller"]) for r in summary["runs"]}
+    assert got == {(c, k) for c in ("C1", "C2") for k in ("CA", "NFC", "ANFFC")}
+    for run in summary["runs"]:
+        assert set(run["metrics"]) >= {"ITSE", "ITAE"}
+        assert set(run["paper"]) >= {"ITSE", "ITAE"}
+    assert codes == [0, 0]
+
+
+def test_paper_ordering_holds(p1_runs):
+    base, _ = p1_runs
+    summary = json.loads((base / "a" / "summary.json").read_text())
+    by = {(r["case"], r["controller"]): r["metrics"] for r in summary["runs"]}
+    for case in ("C1", "C2"):
+        for index in ("ITSE", "ITAE"):
+            assert by[(case, "ANFFC")][index] < by[(case, "NFC")][index] < \
+                by[(case, "CA")][index]
+    names = [c["name"] for c in summary["checks"]]
+    assert any("ITSE" in n and "C1" in n for n in names)
+    assert all(c["passed"] for c in summary["checks"]), summary["checks"]
+
+
+def test_same_seed_identical_metrics_and_tables(p1_runs):
+    base, _ = p1_runs
+    a = json.loads((base / "a" / "summary.json").read_text())
+    b = json.loads((base / "b" / "summary.json").read_text())
+    assert [r["metrics"] for r in a["runs"]] == [r["metrics"] for r in b["runs"]]
+    for run in a["runs"]:
+        for table in ("states.csv", "commands.csv", "events.csv"):
+            fa = base / "a" / run["folder"] / table
+            fb = base / "b" / run["folder"] / table
+            assert fa.read_bytes() == fb.read_bytes(), fa
+
+
+def test_result_folder_has_tables_recording_and_plots(p1_runs):
+    base, _ = p1_runs
+    folder = base / "a"
+    assert list(folder.glob("*.png")), "no plots"
+    for run_dir in [p for p in folder.iterdir() if p.is_dir()]:
+        for name in ("states.csv", "commands.csv", "events.csv", "recording.mcap"):
+            assert (run_dir / name).exists(), run_dir / name
+        header = (run_dir / "states.csv").read_text().splitlines()[0].split(",")
+        assert header[:3] == ["t", "robot", "tick"]
+
+
+def test_report_regenerates_from_the_recording(p1_runs, tmp_path):
+    base, _ = p1_runs
+    copy = tmp_path / "copy"
+    shutil.copytree(base / "a", copy)
+    for png in copy.glob("*.png"):
+        png.unlink()
+    before = json.loads((copy / "summary.json").read_text())
+    assert main(["report", str(copy)]) == 0
+    after = json.loads((copy / "summary.json").read_text())
+    assert [r["metrics"] for r in after["runs"]] == [r["metrics"] for r in before["runs"]]
+    assert after["checks"] == before["checks"]
+    assert list(copy.glob("*.png"))
