@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil.bus import BusEndpoints, free_port
 from hil.config import Node, load_file
 from hil.errors import ConfigError
 from hil.studies import get_study, study_names
@@ -167,6 +168,30 @@ def load_experiment(path: str | Path) -> Experiment:
                       period_s=period, duration_s=duration, seed=seed, robots=robots,
                       pose_source=pose_node, sim_device=sim_device, links=links,
                       default_link=default_link, description=desc.as_str() if desc else "")
+
+
+def read_bus_endpoints(node: Node) -> BusEndpoints:
+    """A lab file's ``bus``: where the run's session listens and connects, and Zenoh settings.
+
+    ``bus: {listen: ["tcp/0.0.0.0:7447"], connect: [...], multicast_scouting: false,
+    zenoh: {"transport/link/tls/root_ca_certificate": '"ca.pem"', ...}}`` — ``zenoh`` values are
+    JSON5 text inserted as is (TLS, user/password, access control).
+    """
+    node.check_keys(("listen", "connect", "multicast_scouting", "zenoh"))
+    listen = [n.as_str() for n in node["listen"]] if "listen" in node else []
+    connect = [n.as_str() for n in node["connect"]] if "connect" in node else []
+    if not listen:
+        listen = [f"tcp/127.0.0.1:{free_port()}"]
+    for item, n in zip(listen, node["listen"] if "listen" in node else [], strict=False):
+        if item.rsplit(":", 1)[-1] == "0":
+            raise n.error("give a fixed port: agents and the recorder connect to it")
+    scouting = node["multicast_scouting"].as_bool() if "multicast_scouting" in node else False
+    extra = {}
+    if "zenoh" in node:
+        for key, value in node["zenoh"].items():
+            extra[str(key)] = value.as_str()
+    return BusEndpoints(listen=listen, connect=connect, multicast_scouting=scouting,
+                        extra_json5=extra)
 
 
 def load_lab(path: str | Path, robots: Mapping[str, RobotSpec]) -> tuple[Node, dict[str, str]]:

@@ -29,7 +29,7 @@ from hil.bus import AgentPort, BusEndpoints, BusTimeoutError, RunBus, decode, ze
 from hil.clock import Clock, SimClock, WallClock
 from hil.config import Node
 from hil.errors import HilError
-from hil.experiment import Experiment, load_lab
+from hil.experiment import Experiment, load_lab, read_bus_endpoints
 from hil.pose_sources import make_pose_source
 from hil.recorder import RunRecorder, read_run
 from hil.studies.base import AgentLogic, Check, RunResult, RunSpec
@@ -151,6 +151,8 @@ class Runner:
                 raise HilError("--backend hardware needs --lab LAB.yaml naming each robot's "
                                "device")
             self.lab, self.lab_devices = load_lab(options.lab, exp.robots)
+            if "bus" in self.lab and options.endpoints is None:
+                options.endpoints = read_bus_endpoints(self.lab["bus"])
         elif options.backend != "sim":
             raise HilError(f"unknown backend '{options.backend}' (sim or hardware)")
         self.run_id = f"{exp.name}-{uuid.uuid4().hex[:8]}"
