@@ -1,0 +1,601 @@
+"""e-puck driver on a pyserial stream: Bluetooth rfcomm, USB serial, TCP bridge, pty, e-puck2 WiFi.
+
+Device strings (query keys after ``?``):
+  epuck:///dev/rfcomm0            serial device (rfcomm, USB CDC, pty)
+  epuck+tcp://HOST:PORT           a TCP serial bridge (``?protocol=wifi``: e-puck2 WiFi, port 1000)
+  epuck+wifi://HOST[:PORT]        e-puck2 WiFi (port 1000 by default)
+  epuck+fake://                   a ``FakeEPuck`` on a pty backed by the ``plant=`` of the context;
+                                  ``model=epuck1|epuck2``, ``protocol=``, ``baud_emulation=1``,
+                                  ``faults=drop@3,close@9``, ``stall_s``, ``outage_s``,
+                                  ``transport=pty|tcp``, ``time=lockstep|wall``
+Common keys: ``model`` (default: detected from ``V``), ``protocol=ascii|binary|packet|wifi``
+(default binary on e-puck1, packet on e-puck2), ``timeout_s`` (read timeout, 0.25),
+``connect_timeout_s`` (1.0), ``reconnect_timeout_s`` (5.0), ``sensors=prox,battery`` (also read
+on ascii/binary), ``wheel_radius_m``, ``half_axle_m``.
+
+Link management follows what GCtronic's hosts do: ``V`` + drain on connect, input flushed before
+every request, read timeouts, resync (a run of 0x00 and ``\\r``, drain, ``V``) after a timeout or a
+reply that does not fit, reconnect with back-off after a lost link (a stop is the first command
+on the new link), and a stop on every exit path (``close()``, errors, interpreter exit).
+Every speed command gets a reply (binary ``D`` + ``E`` echo, ASCII ``d``, the e-puck2 sensor
+packet), so when ``set_wheel_speeds_rad_s`` returns the robot has the speed.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import errno
+import time
+import weakref
+from collections import deque
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import serial
+
+from drivers import epuck_protocol as proto
+from drivers.base import DeviceURL, DiffDriveRobot, SafetyStop
+from drivers.epuck_fake import FakeEPuck
+from hil.errors import DeviceError
+from sim_backends.diffdrive import EPUCK_GEOMETRY, MODELS, DiffDrive, geometry_for_model
+
+T = TypeVar("T")
+PROTOCOLS = ("ascii", "binary", "packet", "wifi")
+WIFI_PORT = 1000
+#: Consecutive failed exchanges after which the link counts as lost (GCtronic's drivers: 3).
+MAX_CONSECUTIVE_FAILURES = 3
+RESYNC = b"\x00" * 32 + b"\r"
+
+_OPEN_ROBOTS: weakref.WeakSet[EPuckRobot] = weakref.WeakSet()
+
+
+@atexit.register
+def _stop_all_at_exit() -> None:
+    for robot in list(_OPEN_ROBOTS):
+        with contextlib.suppress(Exception):
+            robot.close()
+
+
+class _TimeoutError(Exception):
+    """The reply did not arrive in time (``partial`` holds what did)."""
+
+    def __init__(self, partial: bytes):
+        self.partial = partial
+        super().__init__(f"timeout after {len(partial)} bytes")
+
+
+class _DesyncError(Exception):
+    """A reply arrived but does not fit the request."""
+
+
+class _LinkLostError(Exception):
+    """The transport is gone (closed, unplugged, 0-byte read)."""
+
+
+def _open_error(device: str, exc: BaseException) -> DeviceError:
+    """A one-line, actionable message for a failed open."""
+    text = str(exc)
+    code = getattr(exc, "errno", None)
+    if code == errno.ENOENT or "No such file" in text:
+        return DeviceError(device, "no such device (is the rfcomm port bound? "
+                                   "`rfcomm bind 0 MAC 1`, or channel 2 on an e-puck2)")
+    if "exclusively lock" in text or code == errno.EBUSY or "Errno 16" in text:
+        return DeviceError(device, "port busy (another program has it open)")
+    if code == errno.EACCES or "Permission denied" in text:
+        return DeviceError(device, "permission denied (add yourself to the 'dialout' group)")
+    if "Connection refused" in text or isinstance(exc, ConnectionRefusedError):
+        return DeviceError(device, "connection refused (nothing listens on that port)")
+    first = text.splitlines()[0] if text else type(exc).__name__
+    return DeviceError(device, f"cannot open: {first}")
+
+
+class EPuckRobot(DiffDriveRobot):
+    """An e-puck (1 or 2) commanded by wheel speeds over its serial protocols."""
+
+    def __init__(self, name: str, port_url: str, *, model: str | None = None,
+                 protocol: str | None = None, timeout_s: float = 0.25,
+                 connect_timeout_s: float = 1.0, reconnect_timeout_s: float = 5.0,
+                 sensors: tuple[str, ...] = (), wheel_radius_m: float | None = None,
+                 half_axle_m: float | None = None, fake: FakeEPuck | None = None) -> None:
+        super().__init__(name)
+        if model is not None and model not in proto.MODELS:
+            raise ValueError(f"e-puck model {model!r}: use one of {', '.join(proto.MODELS)}")
+        if protocol is not None and protocol not in PROTOCOLS:
+            raise ValueError(f"e-puck protocol {protocol!r}: use one of {', '.join(PROTOCOLS)}")
+        if protocol in ("packet", "wifi") and model == "epuck1":
+            raise ValueError(f"protocol={protocol} is e-puck2 only")
+        self.port_url = port_url
+        self.requested_model = model
+        self.model = model or ("epuck2" if protocol in ("packet", "wifi") else "epuck1")
+        self.protocol = protocol or ""
+        self.timeout_s = timeout_s
+        self.connect_timeout_s = connect_timeout_s
+        self.reconnect_timeout_s = reconnect_timeout_s
+        self.sensors = tuple(sensors)
+        geom = fake.plant.geometry if fake is not None else EPUCK_GEOMETRY
+        self.wheel_radius_m = wheel_radius_m or geom.wheel_radius_m
+        self.half_axle_m = half_axle_m or geom.half_axle_m
+        self.fake = fake
+        self.version: proto.VersionInfo | None = None
+        self._ser: Any = None
+        self._speed = (0, 0)
+        self._clamping = False
+        self._failures = 0
+        self._unwrap = (proto.StepUnwrapper(16), proto.StepUnwrapper(16))
+        self.last_sensors: proto.Sensors | None = None
+        self._stats = {"exchanges": 0, "timeouts": 0, "desyncs": 0, "resyncs": 0,
+                       "reconnects": 0, "clamps": 0, "bytes_tx": 0, "bytes_rx": 0}
+        self._times_ms: deque[float] = deque(maxlen=100_000)
+        self.max_wheel_rad_s = proto.SPEED_LIMIT_STEPS_S[self.model] * proto.RAD_PER_STEP
+
+    # ---- construction from a device string -------------------------------------------------
+    @classmethod
+    def from_url(cls, url: DeviceURL, *, name: str, **context: Any) -> EPuckRobot:
+        q = url.query
+        model = q.get("model") or None
+        protocol = q.get("protocol") or None
+        sensors = tuple(s for s in q.get("sensors", "").split(",") if s)
+        for s in sensors:
+            if s not in ("prox", "battery"):
+                raise ValueError(f"{url.raw}: sensors={s!r}: use prox and/or battery")
+        kw: dict[str, Any] = dict(
+            timeout_s=url.q_float("timeout_s", 0.25),
+            connect_timeout_s=url.q_float("connect_timeout_s", 1.0),
+            reconnect_timeout_s=url.q_float("reconnect_timeout_s", 5.0),
+            sensors=sensors,
+            wheel_radius_m=url.q_float("wheel_radius_m", 0.0) or None,
+            half_axle_m=url.q_float("half_axle_m", 0.0) or None)
+        if model is not None and model not in proto.MODELS:
+            if model in MODELS:
+                raise ValueError(f"{url.raw}: model={model!r} is a plant geometry, not an e-puck "
+                                 f"firmware; use model=epuck1 or model=epuck2")
+            raise ValueError(f"{url.raw}: model={model!r}: use epuck1 or epuck2")
+        scheme = url.scheme
+        if scheme == "epuck":
+            if not url.path:
+                raise ValueError(f"{url.raw}: give the serial device, e.g. epuck:///dev/rfcomm0")
+            return cls(name, url.path, model=model, protocol=protocol, **kw)
+        if scheme in ("epuck+tcp", "epuck+wifi"):
+            if scheme == "epuck+wifi":
+                protocol = "wifi"
+            port = url.port or (WIFI_PORT if protocol == "wifi" else None)
+            if not url.host or port is None:
+                raise ValueError(f"{url.raw}: give HOST:PORT, e.g. {scheme}://192.168.1.5:1000")
+            return cls(name, f"socket://{url.host}:{port}", model=model, protocol=protocol, **kw)
+        if scheme == "epuck+fake":
+            return cls._fake_from_url(url, name, model, protocol, kw, context)
+        raise ValueError(f"{url.raw}: not an e-puck scheme")
+
+    @classmethod
+    def _fake_from_url(cls, url: DeviceURL, name: str, model: str | None, protocol: str | None,
+                       kw: dict[str, Any], context: dict[str, Any]) -> EPuckRobot:
+        q = url.query
+        model = model or "epuck1"
+        plant = context.get("plant")
+        if plant is not None and not isinstance(plant, DiffDrive):
+            raise ValueError(f"{url.raw}: a fake e-puck needs a differential-drive plant")
+        time_mode = q.get("time") or ("lockstep" if plant is not None else "wall")
+        if plant is None:
+            plant = DiffDrive(geometry_for_model(model))
+        wifi = protocol == "wifi"
+        transport = "tcp" if wifi else q.get("transport", "pty")
+        fake = FakeEPuck(plant, model=model, transport=transport, wifi=wifi,
+                         time_mode=time_mode,
+                         baud_emulation=q.get("baud_emulation", "0") not in ("0", "", "false"),
+                         faults=q.get("faults", ""), stall_s=url.q_float("stall_s", 1.0),
+                         outage_s=url.q_float("outage_s", 0.2), name=name or "epuck")
+        port_url = ""  # known once the fake is started (in _open)
+        return cls(name, port_url, model=model, protocol=protocol, fake=fake, **kw)
+
+    # ---- lifecycle -----------------------------------------------------------------------
+    def _open(self) -> None:
+        if self.fake is not None:
+            self.fake.start()
+            self.port_url = (self.fake.device_path if self.fake.transport == "pty"
+                             else f"socket://127.0.0.1:{self.fake.port}")
+        try:
+            self._connect(self.connect_timeout_s)
+        except BaseException:
+            self._drop_serial()
+            if self.fake is not None:
+                self.fake.stop()
+            raise
+        _OPEN_ROBOTS.add(self)
+
+    def _close(self) -> None:
+        _OPEN_ROBOTS.discard(self)
+        self._drop_serial()
+        if self.fake is not None:
+            self.fake.stop()
+
+    def _drop_serial(self) -> None:
+        if self._ser is not None:
+            with contextlib.suppress(Exception):
+                self._ser.close()
+        self._ser = None
+
+    def _open_serial(self) -> Any:
+        try:
+            ser = serial.serial_for_url(self.port_url, baudrate=proto.BAUD, timeout=self.timeout_s,
+                                        write_timeout=max(1.0, 4 * self.timeout_s),
+                                        exclusive=True)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise _open_error(self.port_url, exc) from None
+        return ser
+
+    def _connect(self, budget_s: float) -> None:
+        """Open the transport and shake hands (``V`` + drain); DeviceError if no e-puck answers."""
+        self._drop_serial()
+        self._ser = self._open_serial()
+        if self.protocol == "wifi":
+            self._failures = 0
+            try:
+                self._exchange_speed(*self._speed, reconnect=False)
+            except (_LinkLostError, SafetyStop) as exc:
+                raise DeviceError(self.port_url, f"no answer to a WiFi command: {exc}") from None
+            return
+        info = self._ask_version(budget_s)
+        self.version = info
+        if self.requested_model is None:
+            self.model = info.model
+            self.max_wheel_rad_s = proto.SPEED_LIMIT_STEPS_S[self.model] * proto.RAD_PER_STEP
+        elif info.model != self.requested_model:
+            self.emit("model_mismatch", f"configured {self.requested_model}, the robot answered "
+                                        f"Version {info.version}")
+        if not self.protocol:
+            self.protocol = "packet" if self.model == "epuck2" else "binary"
+        if self.protocol == "packet" and self.model != "epuck2":
+            raise DeviceError(self.port_url, f"protocol=packet needs an e-puck2 (the robot "
+                                             f"answered Version {info.version})")
+        bits = 32 if (self.protocol == "ascii" and self.model == "epuck2") else 16
+        if self._unwrap[0].bits != bits:
+            self._unwrap = (proto.StepUnwrapper(bits), proto.StepUnwrapper(bits))
+        self._failures = 0
+
+    def _ask_version(self, budget_s: float) -> proto.VersionInfo:
+        """Resync bytes, ``V``, read until ``HW version``; the first answer is often garbled."""
+        ser = self._ser
+        deadline = time.monotonic() + budget_s
+        got = bytearray()
+        for _attempt in range(2):
+            with contextlib.suppress(serial.SerialException, OSError):
+                ser.reset_input_buffer()
+            try:
+                ser.write(RESYNC + b"V\r")
+            except (serial.SerialException, OSError) as exc:
+                raise _open_error(self.port_url, exc) from None
+            got = bytearray()
+            while time.monotonic() < deadline:
+                try:
+                    chunk = ser.read(max(1, ser.in_waiting))
+                except (serial.SerialException, OSError) as exc:
+                    raise DeviceError(self.port_url, f"link lost during handshake: {exc}") from None
+                got += chunk
+                if b"HW version:" in got and got.endswith(b"\r\n"):
+                    break
+            try:
+                info = proto.parse_version(bytes(got))
+            except ValueError:
+                continue
+            self._drain_quiet()
+            return info
+        if not got:
+            raise DeviceError(self.port_url, "no answer (robot off, wrong selector position, "
+                                             "or not an e-puck)")
+        printable = sum(32 <= b < 127 or b in (9, 10, 13) for b in got) / len(got)
+        if printable < 0.8:
+            raise DeviceError(self.port_url, f"garbled answer {bytes(got[:8]).hex(' ')}… "
+                                             f"(wrong baud rate? the e-puck talks 115200 8N1)")
+        raise DeviceError(self.port_url, f"unexpected answer to V: {bytes(got[:40])!r}")
+
+    def _drain_quiet(self, quiet_s: float = 0.01) -> None:
+        """Read and discard until the line has been quiet for ``quiet_s``."""
+        ser = self._ser
+        old = ser.timeout
+        ser.timeout = quiet_s
+        try:
+            for _ in range(200):
+                if not ser.read(4096):
+                    break
+        finally:
+            ser.timeout = old
+
+    # ---- exchanges -----------------------------------------------------------------------
+    def _read_exact(self, n: int) -> bytes:
+        data = self._ser.read(n)
+        if len(data) < n:
+            raise _TimeoutError(data)
+        return bytes(data)
+
+    def _read_line(self) -> bytes:
+        data = self._ser.read_until(b"\r\n")
+        if not data.endswith(b"\r\n"):
+            raise _TimeoutError(data)
+        return bytes(data)
+
+    def _exchange(self, request: bytes, parse: Callable[[], T], what: str, *,
+                  reconnect: bool = True) -> T:
+        """Flush, send, read and check one reply; resync/retry, reconnect on a lost link."""
+        attempts = 0
+        while True:
+            attempts += 1
+            try:
+                if self._ser is None:
+                    raise _LinkLostError("not connected")
+                t0 = time.perf_counter()
+                try:
+                    self._ser.reset_input_buffer()
+                    self._ser.write(request)
+                    result = parse()
+                except (serial.SerialException, OSError) as exc:
+                    raise _LinkLostError(str(exc).splitlines()[0] if str(exc) else "lost") \
+                        from None
+                self._times_ms.append((time.perf_counter() - t0) * 1000.0)
+                self._stats["exchanges"] += 1
+                self._stats["bytes_tx"] += len(request)
+                self._failures = 0
+                return result
+            except _TimeoutError as exc:
+                self._stats["timeouts"] += 1
+                self.emit("timeout", f"{what}: no full reply within {self.timeout_s:g} s "
+                                     f"({len(exc.partial)} bytes)", request=request.hex())
+                failure = "timeout"
+            except _DesyncError as exc:
+                self._stats["desyncs"] += 1
+                self.emit("desync", f"{what}: {exc}", request=request.hex())
+                failure = "desync"
+            except _LinkLostError as exc:
+                if not reconnect:
+                    raise
+                self._reconnect(f"{what}: {exc}")
+                continue
+            self._failures += 1
+            if attempts > 2 * MAX_CONSECUTIVE_FAILURES:
+                raise SafetyStop(self.name, f"e-puck link unusable: {what} keeps failing "
+                                            f"({failure})")
+            if self._failures >= MAX_CONSECUTIVE_FAILURES:
+                if not reconnect:
+                    raise _LinkLostError(f"{self._failures} consecutive failures")
+                self._reconnect(f"{self._failures} consecutive failed exchanges ({failure})")
+                continue
+            try:
+                self._resync()
+            except _LinkLostError as exc:
+                if not reconnect:
+                    raise
+                self._reconnect(f"resync failed: {exc}")
+
+    def _resync(self) -> None:
+        """Bring the firmware back to its command loop: 0x00 run + ``\\r``, drain, ``V``."""
+        self._stats["resyncs"] += 1
+        self.emit("resync", f"resynchronising the link ({self.protocol})")
+        ser = self._ser
+        if ser is None:
+            raise _LinkLostError("not connected")
+        try:
+            if self.protocol == "wifi":
+                self._drain_quiet(max(0.05, self.timeout_s))
+                return
+            self._drain_quiet()
+            self._ask_version(max(4 * self.timeout_s, 0.5))
+        except DeviceError as exc:
+            raise _LinkLostError(str(exc)) from None
+        except (serial.SerialException, OSError) as exc:
+            raise _LinkLostError(str(exc)) from None
+
+    def _reconnect(self, reason: str) -> None:
+        """Reopen with back-off until ``reconnect_timeout_s``, then stop first; else SafetyStop."""
+        self.emit("link_lost", reason)
+        self._drop_serial()
+        t0 = time.monotonic()
+        delay = 0.02
+        last = ""
+        while True:
+            try:
+                self._connect(max(0.2, min(self.connect_timeout_s, 1.0)))
+                break
+            except DeviceError as exc:
+                last = str(exc)
+                self._drop_serial()
+            if time.monotonic() - t0 + delay > self.reconnect_timeout_s:
+                raise SafetyStop(self.name, f"e-puck link lost ({reason}); reconnect failed "
+                                            f"for {self.reconnect_timeout_s:g} s: {last}")
+            time.sleep(delay)
+            delay = min(2 * delay, 1.0)
+        self._stats["reconnects"] += 1
+        outage = time.monotonic() - t0
+        # the robot kept its last speeds during the outage: stop it before anything else
+        try:
+            self._exchange_speed(0, 0, reconnect=False)
+            stopped = "stop commanded"
+        except (_LinkLostError, SafetyStop) as exc:
+            stopped = f"stop failed: {exc}"
+        self.emit("reconnect", f"link back after {outage:.3f} s ({reason}); {stopped}",
+                  outage_s=outage)
+
+    # ---- protocol-specific requests ------------------------------------------------------
+    def _exchange_speed(self, left: int, right: int, *, reconnect: bool = True) -> None:
+        proto_ = self.protocol or "binary"
+        if proto_ == "binary":
+            req = proto.binary_request((proto.CMD_SET_SPEED, proto.set_speed_args(left, right)),
+                                       (proto.CMD_GET_SPEED, b""))
+
+            def parse() -> None:
+                echo = proto.decode_int16s(self._read_exact(4))
+                self._stats["bytes_rx"] += 4
+                if echo != [left, right]:
+                    raise _DesyncError(f"speed echo {echo} != sent {[left, right]}")
+            self._exchange(req, parse, "set speed", reconnect=reconnect)
+        elif proto_ == "ascii":
+            def parse_d() -> None:
+                line = self._read_line()
+                self._stats["bytes_rx"] += len(line)
+                if line != b"d\r\n":
+                    raise _DesyncError(f"expected b'd\\r\\n', got {line[:24]!r}")
+            self._exchange(proto.ascii_command("D", left, right), parse_d, "set speed",
+                           reconnect=reconnect)
+        else:
+            self._packet_exchange(left, right, reconnect=reconnect)
+        self._speed = (left, right)
+
+    def _packet_exchange(self, left: int, right: int, *, reconnect: bool = True) -> proto.Sensors:
+        if self.protocol == "wifi":
+            req = proto.WifiCommand(request=proto.WIFI_REQ_SENSORS, left=left,
+                                    right=right).encode()
+
+            def parse() -> proto.Sensors:
+                data = self._read_exact(1 + proto.WIFI_SENSOR_BYTES)
+                self._stats["bytes_rx"] += len(data)
+                if data[0] != proto.WIFI_REPLY_SENSORS:
+                    raise _DesyncError(f"WiFi reply header 0x{data[0]:02x}, not 0x02")
+                return proto.Sensors.decode(data[1:])
+        else:
+            req = proto.packet_request(proto.Actuators(left, right))
+
+            def parse() -> proto.Sensors:
+                data = self._read_exact(proto.SENSOR_BYTES)
+                self._stats["bytes_rx"] += len(data)
+                if data[102] != 0 or data[89] > 15:
+                    raise _DesyncError("sensor packet out of frame (spare byte or selector)")
+                return proto.Sensors.decode(data)
+        sensors = self._exchange(req, parse, "sensor packet", reconnect=reconnect)
+        self.last_sensors = sensors
+        return sensors
+
+    def _ascii_query(self, letter: str) -> list[int]:
+        def parse() -> list[int]:
+            line = self._read_line()
+            self._stats["bytes_rx"] += len(line)
+            try:
+                return proto.parse_ascii_reply(line, letter.lower())
+            except ValueError as exc:
+                raise _DesyncError(str(exc)) from None
+        return self._exchange(proto.ascii_command(letter), parse, f"{letter} query")
+
+    # ---- public API ----------------------------------------------------------------------
+    def set_wheel_speeds_rad_s(self, left_rad_s: float, right_rad_s: float) -> tuple[float, float]:
+        """Command wheel speeds [rad/s]; returns the applied speeds (whole steps/s, clamped)."""
+        cmd = proto.speed_command_rad_s(left_rad_s, right_rad_s, self.model)
+        if cmd.clamped:
+            self._stats["clamps"] += 1
+            if not self._clamping:
+                self.emit("clamp", f"wheel speeds {cmd.requested_left_steps_s:.0f}, "
+                                   f"{cmd.requested_right_steps_s:.0f} steps/s clamped to "
+                                   f"{cmd.left_steps_s}, {cmd.right_steps_s} (±"
+                                   f"{proto.SPEED_LIMIT_STEPS_S[self.model]} on {self.model})")
+        self._clamping = cmd.clamped
+        self._guarded(lambda: self._exchange_speed(cmd.left_steps_s, cmd.right_steps_s))
+        return cmd.left_rad_s, cmd.right_rad_s
+
+    def set_wheel_speeds_m_s(self, left_m_s: float, right_m_s: float) -> tuple[float, float]:
+        """Command wheel rim speeds [m/s]; returns the applied ones [m/s]."""
+        r = self.wheel_radius_m
+        left, right = self.set_wheel_speeds_rad_s(left_m_s / r, right_m_s / r)
+        return left * r, right * r
+
+    def _guarded(self, fn: Callable[[], T]) -> T:
+        """Run an exchange; on an unexpected error try to stop the robot, then re-raise."""
+        try:
+            return fn()
+        except SafetyStop:
+            raise
+        except Exception:
+            self._stop_quietly()
+            raise
+
+    def stop(self) -> None:
+        """Zero speed; never raises (a dead link only records an event)."""
+        self._stop_quietly()
+
+    def _stop_quietly(self) -> None:
+        if self._ser is None:
+            self.emit("stop_failed", "stop not sent: no link")
+            return
+        try:
+            self._exchange_speed(0, 0, reconnect=False)
+        except Exception as exc:  # noqa: BLE001 - stopping must not raise
+            self.emit("stop_failed", f"stop not confirmed: {exc}")
+
+    def read(self) -> dict[str, float]:
+        """Unwrapped step counters, wheel angles [rad] and (when asked) proximity and battery."""
+        return self._guarded(self._read)
+
+    def _read(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        sensors: proto.Sensors | None = None
+        if self.protocol in ("packet", "wifi"):
+            sensors = self._packet_exchange(*self._speed)
+            raw = (sensors.steps_left, sensors.steps_right)
+        elif self.protocol == "ascii":
+            q = self._ascii_query("Q")
+            if len(q) != 2:
+                raise DeviceError(self.port_url, f"Q answered {q}")
+            raw = (q[0], q[1])
+            if "prox" in self.sensors:
+                for i, v in enumerate(self._ascii_query("N")[:8]):
+                    out[f"proximity_{i}"] = float(v)
+            if "battery" in self.sensors:
+                out["battery_raw"] = float(self._ascii_query("b")[0])
+        else:
+            cmds: list[tuple[int, bytes]] = [(proto.CMD_GET_STEPS, b"")]
+            n = 4
+            if "prox" in self.sensors:
+                cmds.append((proto.CMD_PROXIMITY, b""))
+                n += 16
+            if "battery" in self.sensors:
+                cmds.append((proto.CMD_BATTERY, b""))
+                n += 2
+
+            def parse() -> bytes:
+                data = self._read_exact(n)
+                self._stats["bytes_rx"] += n
+                return data
+            data = self._exchange(proto.binary_request(*cmds), parse, "read counters")
+            vals = proto.decode_int16s(data[:4])
+            raw = (vals[0], vals[1])
+            pos = 4
+            if "prox" in self.sensors:
+                for i, v in enumerate(proto.decode_int16s(data[pos:pos + 16])):
+                    out[f"proximity_{i}"] = float(v & 0xFFFF)
+                pos += 16
+            if "battery" in self.sensors:
+                out["battery_raw"] = float(int.from_bytes(data[pos:pos + 2], "little"))
+        left = self._unwrap[0].update(raw[0])
+        right = self._unwrap[1].update(raw[1])
+        out.update(steps_left=float(left), steps_right=float(right),
+                   wheel_left_rad=left * proto.RAD_PER_STEP,
+                   wheel_right_rad=right * proto.RAD_PER_STEP)
+        if sensors is not None:
+            for i, v in enumerate(sensors.proximity):
+                out[f"proximity_{i}"] = float(v)
+            out["battery_raw"] = float(sensors.battery_raw)
+        return out
+
+    def snapshot(self) -> dict[str, Any]:
+        """Model, firmware, selector, battery and proximity (what ``hil probe`` prints)."""
+        info: dict[str, Any] = {"model": self.model, "protocol": self.protocol,
+                                "version": self.version.version if self.version else "",
+                                "hw_version": self.version.hw_version if self.version else ""}
+        if self.protocol in ("packet", "wifi"):
+            s = self._packet_exchange(*self._speed)
+            info.update(selector=s.selector, battery_raw=s.battery_raw, battery_pct=None,
+                        proximity=list(s.proximity))
+        else:
+            info["selector"] = self._ascii_query("C")[0]
+            batt = self._ascii_query("b")
+            info["battery_raw"] = batt[0] if batt else None
+            info["battery_pct"] = batt[1] if len(batt) > 1 else None
+            info["proximity"] = self._ascii_query("N")
+        return info
+
+    def link_stats(self) -> dict[str, float]:
+        """exchanges, timeouts, desyncs, resyncs, reconnects, clamps, bytes, mean/p99 ms."""
+        out = {k: float(v) for k, v in self._stats.items()}
+        times = sorted(self._times_ms)
+        if times:
+            out["mean_exchange_ms"] = sum(times) / len(times)
+            out["p99_exchange_ms"] = times[min(len(times) - 1, int(0.99 * len(times)))]
+        else:
+            out["mean_exchange_ms"] = out["p99_exchange_ms"] = 0.0
+        return out
