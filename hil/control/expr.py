@@ -51,7 +51,7 @@ class TimeExpression:
 
 def compile_expression(text: str | float | int,
                        variables: Sequence[str] = ("t",)) -> TimeExpression:
-    """Compile ``text`` (or a plain number) into a :class:`TimeExpression`; ``ValueError`` if bad."""
+    """Compile ``text`` (or a plain number) into a ``TimeExpression``; ``ValueError`` if bad."""
     if isinstance(text, bool):
         raise ValueError("expected a number or an expression, got a boolean")
     if isinstance(text, int | float):

@@ -14,6 +14,7 @@ sample (I_k = I_{k−1} + e_k dt).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -81,7 +82,7 @@ def saturate_wheels(left_rad_s: float, right_rad_s: float, max_rad_s: float,
 
 
 def formation_error_m(own_xy_m: ArrayLike, own_offset_m: ArrayLike,
-                      neighbours: list[tuple[float, ArrayLike, ArrayLike]],
+                      neighbours: Sequence[tuple[float, ArrayLike, ArrayLike]],
                       b_i: float = 0.0, leader_xy_m: ArrayLike | None = None,
                       leader_offset_m: ArrayLike | None = None) -> Array:
     """e_i = Σ_j a_ij[(z_i − p_i) − (z_j − p_j)] + b_i[(z_i − p_i) − (z_n − p_n)], shape (2,).
@@ -148,9 +149,11 @@ def ca_velocity_m_s(e_m: ArrayLike, params: CAParams) -> Array:
 class NFCParams:
     """Fixed 6-set NFC: centres, widths, singletons θ (paired with the centres, NB…PB).
 
-    ``law="direct"``: the head-point velocity is u = scale·θᵀξ(S) (a fuzzy PI on e, no leader
-    feed-forward). ``law="eq21"``: the NFC output enters eq. 21 (feed-forward, no adaptation
-    and no robust term) — an ablation of the ANFFC, not the paper's NFC baseline.
+    ``law="direct"``: the head-point velocity is u_i = g_i·θᵀξ(S_i), a fuzzy PI on e without
+    leader or neighbour feed-forward, with g_i = scale / (c1 (b_i + Σ_j a_ij)) when
+    ``normalise`` (eq. 21's factor, so that the fixed fuzzy term drives Ṡ_i as in the ANFFC)
+    or g_i = scale otherwise. ``law="eq21"``: the NFC output enters eq. 21 (feed-forward, no
+    adaptation, no robust term) — an ablation of the ANFFC, not the paper's NFC baseline.
     """
 
     c1: float = 3.0
@@ -160,6 +163,7 @@ class NFCParams:
     theta: tuple[float, ...] = (1.0, 0.67, 0.33, -0.33, -0.67, -1.0)
     output_scale_m_s: float = 1.0
     law: NfcLaw = "direct"
+    normalise: bool = True
 
 
 @dataclass(frozen=True)
@@ -179,12 +183,15 @@ def nfc_output(S: ArrayLike, params: NFCParams) -> Array:
                       * centroid_output(S, params.centres, params.sigmas, params.theta))
 
 
-def nfc_step(state: IntegralState, e_m: Array, params: NFCParams, dt_s: float) \
-        -> tuple[Array, Array, IntegralState]:
-    """One period of the direct NFC: (u [m/s], S, new state)."""
+def nfc_step(state: IntegralState, e_m: Array, params: NFCParams, dt_s: float,
+             degree: float = 1.0) -> tuple[Array, Array, IntegralState]:
+    """One period of the direct NFC: (u [m/s], S, new state); ``degree`` = b_i + Σ_j a_ij."""
     integral = integrate_error(state.integral_m_s, e_m, dt_s)
     S = sliding_variable(e_m, integral, params.c1, params.c2)
-    return nfc_output(S, params), S, IntegralState(integral)
+    u = nfc_output(S, params)
+    if params.normalise:
+        u = u / (params.c1 * degree)
+    return np.asarray(u), S, IntegralState(integral)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Single-input neuro-fuzzy inference with Gaussian sets and singleton outputs (paper P1, eqs. 15-18).
+"""Single-input neuro-fuzzy inference: Gaussian sets, singleton outputs (paper P1, eqs. 15-18).
 
 ``firing`` gives the normalised firing vector ξ(S) = μ(S) / Σμ(S), so the centroid
 (weighted-mean) output of singletons θ is θᵀξ; ``firing_gradients`` adds G = ∂ξ/∂C and

@@ -145,9 +145,9 @@ def check_leader_follower(A: ArrayLike, followers: Sequence[int], leaders: Seque
     lost = unreachable_followers(A, followers, leaders)
     if lost:
         who = ", ".join(_nm(names, f) for f in lost)
-        lead = ", ".join(_nm(names, ld) for ld in leaders)
+        srcs = ", ".join(_nm(names, ld) for ld in leaders)
         raise ValueError(f"no spanning tree from the leader: follower(s) {who} have no path "
-                         f"from {lead}")
+                         f"from {srcs}")
 
 
 def pinned_laplacian(A: ArrayLike, followers: Sequence[int], leader: int) -> Array:
