@@ -26,6 +26,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import errno
+import math
 import time
 import weakref
 from collections import deque
@@ -88,6 +89,13 @@ def _open_error(device: str, exc: BaseException) -> DeviceError:
         return DeviceError(device, "connection refused (nothing listens on that port)")
     first = text.splitlines()[0] if text else type(exc).__name__
     return DeviceError(device, f"cannot open: {first}")
+
+
+def _plausible(s: proto.Sensors) -> bool:
+    """The packet has no framing: check fields whose range is known (a shifted packet fails)."""
+    floats = (s.acceleration, s.orientation, s.inclination, *s.magnetometer)
+    return (all(math.isfinite(f) and abs(f) < 1e5 for f in floats) and s.selector <= 15
+            and max(s.proximity) < 8192 and s.battery_raw < 8192 and -40 <= s.temperature_c <= 85)
 
 
 class EPuckRobot(DiffDriveRobot):
@@ -456,9 +464,11 @@ class EPuckRobot(DiffDriveRobot):
             def parse() -> proto.Sensors:
                 data = self._read_exact(proto.SENSOR_BYTES)
                 self._stats["bytes_rx"] += len(data)
-                if data[102] != 0 or data[89] > 15:
-                    raise _DesyncError("sensor packet out of frame (spare byte or selector)")
-                return proto.Sensors.decode(data)
+                sensors = proto.Sensors.decode(data)
+                if data[102] != 0 or not _plausible(sensors) or self._ser.in_waiting:
+                    raise _DesyncError("sensor packet out of frame (implausible fields or "
+                                       "extra bytes)")
+                return sensors
         sensors = self._exchange(req, parse, "sensor packet", reconnect=reconnect)
         self.last_sensors = sensors
         return sensors

@@ -1,0 +1,40 @@
+# Lab file: which real device each robot of an experiment is. Used as
+#   hil run experiments/p1_formation.yaml --backend hardware --lab experiments/lab.example.yaml
+# Copy it (e.g. to lab.yaml), edit the device strings, and check each robot first with
+#   hil probe /dev/rfcomm0
+#
+# Device strings (see drivers/epuck.py for every option):
+#   epuck:///dev/rfcommN                 Bluetooth serial. Bind once per robot (as root):
+#                                          e-puck1: rfcomm bind N <MAC> 1   (RFCOMM channel 1, PIN = the
+#                                                   4 digits of its name e-puck_NNNN)
+#                                          e-puck2: rfcomm bind N <MAC> 2   (channel 2 = "UART" to the main
+#                                                   processor; channel 1 is the programmer; PIN 0000)
+#                                        or in /etc/bluetooth/rfcomm.conf:
+#                                          rfcomm0 { bind yes; device 10:00:E8:AD:77:2F; channel 1; }
+#   epuck:///dev/ttyACM0                 e-puck2 over USB (selector 8)
+#   epuck+wifi://192.168.1.20            e-puck2 over WiFi, TCP port 1000 (selector 15)
+#   epuck+tcp://HOST:PORT                a TCP-to-serial bridge
+# Selector positions on the e-puck2: 3 = Bluetooth, 8 = USB, 15 = WiFi. The e-puck1 runs the
+# sercom ("advanced sercom") program on the selector position its firmware was built for.
+# Useful query keys: ?model=epuck1|epuck2 (default: detected from the version answer),
+# ?protocol=binary|ascii|packet (default binary on e-puck1, packet on e-puck2),
+# ?timeout_s=0.25 (read timeout; Bluetooth latency is 20-40 ms), ?reconnect_timeout_s=5.
+#
+# marker_id: the ArUco marker on the robot's top plate, used by the camera pose source.
+robots:
+  F1:
+    device: "epuck:///dev/rfcomm0"
+    marker_id: 1
+  F2:
+    device: "epuck:///dev/rfcomm1"
+    marker_id: 2
+  F3:
+    device: "epuck:///dev/rfcomm2"
+    marker_id: 3
+  L:
+    device: "epuck:///dev/rfcomm3?model=epuck2"
+    marker_id: 4
+
+# Optional: camera calibration and arena (table frame) files of this lab.
+camera: calibration/camera.yaml
+arena: calibration/arena.yaml
