@@ -1,0 +1,130 @@
+"""Tracker accuracy on rendered frames, height correction, filter, whitelist and duplicates."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from vision.scenes import Scene, reference_scene
+from vision.synthetic import marker_plane
+from vision.table_frame import TableFrame
+from vision.tracker import Tracker
+
+
+def run_tracker(scene: Scene, tracker: Tracker, frames: int, dt_s: float = 0.1) -> dict:
+    """Per-frame errors of the raw measurements and of the filtered poses against the truth."""
+    pos, head, filt, found, total, swaps = [], [], [], 0, 0, 0
+    for k in range(frames):
+        t = k * dt_s
+        truth = scene.poses(t)
+        out = tracker.process(scene.camera.render_scene(scene.arena, truth), t)
+        for name, p in truth.items():
+            total += 1
+            m = out.measured.get(name)
+            if m is None:
+                continue
+            found += 1
+            nearest = min(truth, key=lambda n: math.hypot(truth[n]["x_m"] - m[0],
+                                                          truth[n]["y_m"] - m[1]))
+            swaps += nearest != name
+            pos.append(math.hypot(m[0] - p["x_m"], m[1] - p["y_m"]))
+            head.append(abs(math.remainder(m[2] - p["theta_rad"], math.tau)))
+            f = out.poses[name]
+            filt.append(math.hypot(f.x_m - p["x_m"], f.y_m - p["y_m"]))
+    return {"pos_mm": 1e3 * np.mean(pos), "pos_max_mm": 1e3 * np.max(pos),
+            "head_deg": math.degrees(np.mean(head)), "head_max_deg": math.degrees(np.max(head)),
+            "filtered_mm": 1e3 * np.mean(filt), "found": found / total, "swaps": swaps}
+
+
+@pytest.fixture(scope="module")
+def hd() -> Scene:
+    return reference_scene(1280, 720)
+
+
+def test_accuracy_1280x720(hd: Scene) -> None:
+    r = run_tracker(hd, Tracker(hd.arena, hd.model), frames=60)
+    print(f"\n1280x720: position {r['pos_mm']:.3f} mm mean ({r['pos_max_mm']:.3f} max), heading "
+          f"{r['head_deg']:.3f} deg mean ({r['head_max_deg']:.3f} max), filtered "
+          f"{r['filtered_mm']:.3f} mm, found {100 * r['found']:.1f} %")
+    assert r["pos_mm"] <= 1.0
+    assert r["head_deg"] <= 0.5
+    assert r["found"] >= 0.99
+    assert r["swaps"] == 0
+    assert r["filtered_mm"] <= 1.0
+
+
+def test_accuracy_640x480_reported() -> None:
+    scene = reference_scene(640, 480)
+    r = run_tracker(scene, Tracker(scene.arena, scene.model), frames=60)
+    print(f"\n640x480: position {r['pos_mm']:.3f} mm mean ({r['pos_max_mm']:.3f} max), heading "
+          f"{r['head_deg']:.3f} deg mean ({r['head_max_deg']:.3f} max), filtered "
+          f"{r['filtered_mm']:.3f} mm, found {100 * r['found']:.1f} %")
+    # 5 cm markers are ~17-25 px here (3-4 px per module): reported, with looser bounds
+    assert r["pos_mm"] <= 1.0
+    assert r["head_deg"] <= 1.0
+    assert r["found"] >= 0.85
+    assert r["swaps"] == 0
+
+
+def test_height_correction_removes_centimetre_error(hd: Scene) -> None:
+    good = run_tracker(hd, Tracker(hd.arena, hd.model), frames=10)
+    wrong_robots = {n: dataclasses.replace(r, height_m=0.0) for n, r in hd.arena.robots.items()}
+    wrong_arena = dataclasses.replace(hd.arena, robots=wrong_robots)
+    wrong = run_tracker(hd, Tracker(wrong_arena, hd.model), frames=10)
+    print(f"\nheight 0.05 m: {good['pos_mm']:.3f} mm; height wrongly 0: {wrong['pos_mm']:.2f} mm "
+          f"mean, {wrong['pos_max_mm']:.2f} mm max")
+    assert wrong["pos_mm"] > 5.0
+    assert wrong["pos_mm"] > 20 * good["pos_mm"]
+
+
+def test_without_intrinsics_homography_only_is_off_by_the_height_parallax() -> None:
+    scene = reference_scene(1280, 720, distortion=False)
+    tracker = Tracker(scene.arena, None)
+    r = run_tracker(scene, tracker, frames=5)
+    assert isinstance(tracker.table_frame, TableFrame) and not tracker.table_frame.has_pose
+    print(f"\nno intrinsics (homography only): {r['pos_mm']:.2f} mm mean")
+    assert r["pos_mm"] > 5.0  # documented limitation: no height correction without intrinsics
+
+
+def test_filter_carries_missed_robot_then_marks_stale(hd: Scene) -> None:
+    tracker = Tracker(hd.arena, hd.model)  # stale_after_s 0.3
+    hidden = "r3"
+    stale_seen = []
+    for k in range(12):
+        t = k * 0.1
+        truth = hd.poses(t)
+        shown = {n: p for n, p in truth.items() if not (n == hidden and 4 <= k < 10)}
+        out = tracker.process(hd.camera.render_scene(hd.arena, shown), t)
+        p = out.poses[hidden]
+        stale_seen.append(p.stale)
+        if 4 <= k <= 6:  # coasting on the velocity estimate within stale_after_s
+            assert not p.seen
+            assert math.hypot(p.x_m - truth[hidden]["x_m"], p.y_m - truth[hidden]["y_m"]) < 0.01
+    assert stale_seen[:7] == [False] * 7
+    assert all(stale_seen[7:10])
+    assert stale_seen[10:] == [False, False]
+
+
+def test_duplicate_and_unknown_ids_are_rejected(hd: Scene) -> None:
+    tracker = Tracker(hd.arena, hd.model)
+    truth = hd.poses(0.0)
+    d = hd.arena.dictionary_id()
+    planes = hd.camera.scene_planes(hd.arena, truth)
+    # a second marker with r0's id, and a marker whose id is not in the arena
+    planes.append(marker_plane(d, 10, 0.0, 0.05, 0.05, 0.0, 0.05))
+    planes.append(marker_plane(d, 40, 0.15, -0.1, 0.05, 0.0, 0.05))
+    out = tracker.process(hd.camera.render_planes(planes), 0.0)
+    assert "r0" not in out.poses  # never seen alone: both copies dropped
+    assert (10, "duplicate id") in out.rejected
+    assert tracker.stats["not_whitelisted"] >= 1
+    assert set(out.poses) == {f"r{i}" for i in range(1, 8)}
+
+    # once tracked, the copy nearest the prediction is kept
+    tracker2 = Tracker(hd.arena, hd.model)
+    tracker2.process(hd.camera.render_scene(hd.arena, truth), 0.0)
+    out2 = tracker2.process(hd.camera.render_planes(planes), 0.1)
+    m = out2.measured["r0"]
+    assert math.hypot(m[0] - truth["r0"]["x_m"], m[1] - truth["r0"]["y_m"]) < 0.002

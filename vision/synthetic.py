@@ -1,0 +1,315 @@
+"""Synthetic camera: renders the table, corner markers and robot markers as a real camera would.
+
+Each flat textured object (a marker with its white quiet zone, a robot's top disk, a ChArUco
+board) is warped into the image by the exact pinhole projection of its four 3D corners, rendered
+supersampled and area-averaged (so edges carry partial coverage like a real sensor). Lens
+distortion is then applied by remapping the ideal image through ``cv2.undistortPoints`` of every
+output pixel, followed by optional lighting gradient and vignetting, Gaussian blur and noise.
+Poses come from a ``sim_backends.base.World`` (each plant's ``truth()``: robot centre
+``x_m, y_m``, ``theta_rad``), which is where the robot's marker sits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from vision.arena import Arena
+from vision.camera_model import CameraModel
+from vision.table_frame import marker_corners_3d
+
+QUIET_ZONE_MODULES = 1.0  # white margin around each marker, in marker modules
+
+
+def look_at(position_m: np.ndarray | list[float], target_m: np.ndarray | list[float],
+            up_hint: tuple[float, float, float] = (0.0, 1.0, 0.0)) -> tuple[np.ndarray,
+                                                                         np.ndarray]:
+    """Table → camera (rvec, tvec) of a camera at ``position_m`` looking at ``target_m``.
+
+    The table direction ``up_hint`` appears toward the top of the image.
+    """
+    c = np.asarray(position_m, dtype=float)
+    z = np.asarray(target_m, dtype=float) - c
+    z /= np.linalg.norm(z)
+    up = np.asarray(up_hint, dtype=float)
+    y = -(up - up.dot(z) * z)
+    if np.linalg.norm(y) < 1e-9:
+        raise ValueError("camera looks along up_hint; choose another up_hint")
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    R = np.vstack([x, y, z])
+    rvec, _ = cv2.Rodrigues(R)
+    return rvec.reshape(3), -R @ c
+
+
+@dataclass
+class Plane:
+    """A flat textured object: grey texture (0..1), alpha (0..1), its 3D corners TL, TR, BR, BL."""
+
+    texture: np.ndarray
+    alpha: np.ndarray
+    corners_m: np.ndarray
+
+
+@dataclass
+class RenderOptions:
+    """Image degradations. Lighting: gain = 1 + gradient·(u − ½) − vignette·r² (r: 0 centre, 1
+    corner); blur: Gaussian sigma [px]; noise: Gaussian sigma [grey levels of 255]."""
+
+    table_grey: float = 0.55
+    robot_grey: float = 0.25
+    robot_radius_m: float = 0.037
+    gradient: float = 0.0
+    vignette: float = 0.0
+    blur_sigma_px: float = 0.0
+    noise_sigma: float = 0.0
+    supersample: int = 3
+    seed: int = 0
+
+
+@lru_cache(maxsize=256)
+def marker_texture(dictionary: int, marker_id: int, px_per_module: int = 12) -> np.ndarray:
+    """Marker with its white quiet zone as float32 0..1; the black square spans the centre."""
+    d = cv2.aruco.getPredefinedDictionary(dictionary)
+    modules = d.markerSize + 2
+    img = cv2.aruco.generateImageMarker(d, marker_id, modules * px_per_module)
+    pad = int(round(QUIET_ZONE_MODULES * px_per_module))
+    img = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+    img = img.astype(np.float32) / 255.0
+    img.setflags(write=False)
+    return img
+
+
+def marker_plane(dictionary: int, marker_id: int, cx_m: float, cy_m: float, size_m: float,
+                 theta_rad: float, z_m: float) -> Plane:
+    d = cv2.aruco.getPredefinedDictionary(dictionary)
+    modules = d.markerSize + 2
+    outer = size_m * (modules + 2 * QUIET_ZONE_MODULES) / modules
+    tex = marker_texture(dictionary, marker_id)
+    return Plane(tex, np.ones_like(tex), marker_corners_3d(cx_m, cy_m, outer, theta_rad, z_m))
+
+
+@lru_cache(maxsize=4)
+def _disk_alpha(n: int = 96) -> np.ndarray:
+    yy, xx = np.mgrid[0:n, 0:n]
+    r = np.hypot(xx + 0.5 - n / 2, yy + 0.5 - n / 2)
+    a = np.clip(n / 2 - r + 0.5, 0.0, 1.0).astype(np.float32)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass
+class SyntheticCamera:
+    """A perspective camera looking at the table; ``rvec``, ``tvec``: table → camera."""
+
+    model: CameraModel
+    rvec: np.ndarray
+    tvec: np.ndarray
+    options: RenderOptions = field(default_factory=RenderOptions)
+
+    def __post_init__(self) -> None:
+        self.rvec = np.asarray(self.rvec, dtype=float).reshape(3)
+        self.tvec = np.asarray(self.tvec, dtype=float).reshape(3)
+        self._R, _ = cv2.Rodrigues(self.rvec)
+        self._rng = np.random.default_rng(self.options.seed)
+        self._prepare_distortion()
+        self._gain = self._lighting()
+
+    @classmethod
+    def looking_at(cls, model: CameraModel, position_m: list[float], target_m: list[float],
+                   options: RenderOptions | None = None) -> SyntheticCamera:
+        rvec, tvec = look_at(position_m, target_m)
+        return cls(model, rvec, tvec, options or RenderOptions())
+
+    # geometry ------------------------------------------------------------------------------
+    def project(self, pts_m: np.ndarray) -> np.ndarray:
+        """Pixel coordinates (with distortion) of table-frame points."""
+        img, _ = cv2.projectPoints(np.asarray(pts_m, dtype=float).reshape(-1, 1, 3), self.rvec,
+                                   self.tvec, self.model.camera_matrix, self.model.dist_coeffs)
+        return img.reshape(-1, 2)
+
+    def _project_ideal(self, pts_m: np.ndarray) -> np.ndarray:
+        cam = np.asarray(pts_m, dtype=float) @ self._R.T + self.tvec
+        uv = cam[:, :2] / cam[:, 2:3]
+        K = self._K_ideal
+        return np.column_stack([K[0, 0] * uv[:, 0] + K[0, 2], K[1, 1] * uv[:, 1] + K[1, 2]])
+
+    def _prepare_distortion(self) -> None:
+        m = self.model
+        K = m.camera_matrix.copy()
+        K[0, 1] = 0.0  # skew is folded into the remap (rarely non-zero)
+        self._map: tuple[np.ndarray, np.ndarray] | None = None
+        self._offset = (0, 0)
+        self._ideal_size = (m.width, m.height)
+        if not m.has_distortion() and m.camera_matrix[0, 1] == 0:
+            self._K_ideal = K
+            return
+        uu, vv = np.meshgrid(np.arange(m.width, dtype=np.float64),
+                             np.arange(m.height, dtype=np.float64))
+        pts = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
+        ideal = cv2.undistortPoints(pts, m.camera_matrix, m.dist_coeffs, P=K).reshape(-1, 2)
+        lo = np.floor(ideal.min(axis=0)) - 2
+        hi = np.ceil(ideal.max(axis=0)) + 2
+        # an ideal canvas at most half again as large as the frame on each side
+        lo = np.maximum(lo, [-0.5 * m.width, -0.5 * m.height])
+        hi = np.minimum(hi, [1.5 * m.width, 1.5 * m.height])
+        ox, oy = int(-lo[0]), int(-lo[1])
+        self._offset = (ox, oy)
+        self._ideal_size = (int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+        K[0, 2] += ox
+        K[1, 2] += oy
+        self._K_ideal = K
+        mx = (ideal[:, 0] + ox).reshape(m.height, m.width).astype(np.float32)
+        my = (ideal[:, 1] + oy).reshape(m.height, m.width).astype(np.float32)
+        self._map = cv2.convertMaps(mx, my, cv2.CV_16SC2)
+
+    def _lighting(self) -> np.ndarray | None:
+        o = self.options
+        if o.gradient == 0 and o.vignette == 0:
+            return None
+        w, h = self.model.width, self.model.height
+        u = (np.arange(w, dtype=np.float32) + 0.5) / w - 0.5
+        v = (np.arange(h, dtype=np.float32) + 0.5) / h - 0.5
+        r2 = (u[None, :] ** 2 + v[:, None] ** 2) / 0.5
+        return (1.0 + o.gradient * u[None, :] - o.vignette * r2).astype(np.float32)
+
+    # rendering -----------------------------------------------------------------------------
+    def _paint(self, canvas: np.ndarray, plane: Plane) -> None:
+        cam = plane.corners_m @ self._R.T + self.tvec
+        if np.any(cam[:, 2] <= 1e-3):
+            return  # behind the camera
+        quad = self._project_ideal(plane.corners_m)
+        H, W = canvas.shape
+        x0 = max(int(np.floor(quad[:, 0].min())) - 1, 0)
+        y0 = max(int(np.floor(quad[:, 1].min())) - 1, 0)
+        x1 = min(int(np.ceil(quad[:, 0].max())) + 2, W)
+        y1 = min(int(np.ceil(quad[:, 1].max())) + 2, H)
+        if x1 <= x0 or y1 <= y0:
+            return
+        ss = max(1, int(self.options.supersample))
+        th, tw = plane.texture.shape
+        src = np.array([[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]],
+                       dtype=np.float32)
+        dst = (ss * (quad - [x0, y0] + 0.5) - 0.5).astype(np.float32)
+        M = cv2.getPerspectiveTransform(src, dst)
+        size = ((x1 - x0) * ss, (y1 - y0) * ss)
+        prem = plane.texture * plane.alpha
+        t = cv2.warpPerspective(prem, M, size, flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        a = cv2.warpPerspective(plane.alpha, M, size, flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        if ss > 1:
+            t = cv2.resize(t, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+            a = cv2.resize(a, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+        roi = canvas[y0:y1, x0:x1]
+        roi *= 1.0 - a
+        roi += t
+
+    def render_planes(self, planes: list[Plane], background: float | None = None) -> np.ndarray:
+        """An 8-bit grey image of the planes, painted in the order given (far first)."""
+        o = self.options
+        w, h = self._ideal_size
+        canvas = np.full((h, w), o.table_grey if background is None else background,
+                         dtype=np.float32)
+        for plane in planes:
+            self._paint(canvas, plane)
+        if self._map is not None:
+            img = cv2.remap(canvas, self._map[0], self._map[1], cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+        else:
+            img = canvas
+        if self._gain is not None:
+            img = img * self._gain
+        img = img * 255.0
+        if o.blur_sigma_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), o.blur_sigma_px)
+        if o.noise_sigma > 0:
+            img = img + self._rng.normal(0.0, o.noise_sigma, img.shape).astype(np.float32)
+        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+    def scene_planes(self, arena: Arena, poses: Mapping[str, Mapping[str, float]]) -> list[Plane]:
+        """Corner markers on the table, then each robot (disk and marker), farthest first."""
+        d = arena.dictionary_id()
+        planes = [marker_plane(d, i, x, y, arena.corner_size_m, np.pi / 2, 0.0)
+                  for i, (x, y) in arena.corners.items()]
+        disk = _disk_alpha()
+        robots = []
+        for name, pose in poses.items():
+            marker = arena.robots.get(name)
+            if marker is None:
+                continue
+            x, y, th = pose["x_m"], pose["y_m"], pose["theta_rad"]
+            z = marker.height_m
+            dist = float(np.linalg.norm(self._R @ [x, y, z] + self.tvec))
+            r = self.options.robot_radius_m
+            body = Plane(np.full(disk.shape, self.options.robot_grey, np.float32), disk,
+                         marker_corners_3d(x, y, 2 * r, th, max(z - 1e-4, 0.0)))
+            robots.append((dist, [body, marker_plane(d, marker.marker_id, x, y, marker.size_m,
+                                                     th, z)]))
+        for _, pl in sorted(robots, key=lambda item: -item[0]):
+            planes.extend(pl)
+        return planes
+
+    def render_scene(self, arena: Arena, poses: Mapping[str, Mapping[str, float]]) -> np.ndarray:
+        """One frame of the arena with robots at ``poses`` ({name: {x_m, y_m, theta_rad}})."""
+        return self.render_planes(self.scene_planes(arena, poses))
+
+    def render_world(self, arena: Arena, world: object) -> np.ndarray:
+        """One frame of a ``sim_backends.base.World``: every plant's ``truth()`` is a pose."""
+        plants = getattr(world, "plants", {})
+        poses = {name: plant.truth() for name, plant in plants.items()}
+        return self.render_scene(arena, {n: p for n, p in poses.items() if "x_m" in p})
+
+
+def charuco_plane(board: cv2.aruco.CharucoBoard, rvec: np.ndarray, tvec: np.ndarray,
+                  px_per_square: int = 60) -> Plane:
+    """A ChArUco board (with one square of white paper around it) posed board → camera."""
+    nx, ny = board.getChessboardSize()
+    sq = board.getSquareLength()
+    img = board.generateImage((nx * px_per_square, ny * px_per_square), marginSize=0)
+    img = cv2.copyMakeBorder(img, px_per_square, px_per_square, px_per_square, px_per_square,
+                             cv2.BORDER_CONSTANT, value=255)
+    tex = img.astype(np.float32) / 255.0
+    # board frame: origin at the top-left board corner, x right, y down (OpenCV's)
+    local = np.array([[-sq, -sq, 0], [(nx + 1) * sq, -sq, 0], [(nx + 1) * sq, (ny + 1) * sq, 0],
+                      [-sq, (ny + 1) * sq, 0]])
+    R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=float))
+    return Plane(tex, np.ones_like(tex), local @ R.T + np.asarray(tvec, dtype=float).reshape(3))
+
+
+def charuco_views(model: CameraModel, board: cv2.aruco.CharucoBoard, n: int, *,
+                  seed: int = 0, poor: bool = False,
+                  options: RenderOptions | None = None) -> list[np.ndarray]:
+    """``n`` rendered views of a ChArUco board: spread over the image and tilted ±45° (or, with
+    ``poor``, all face-on near the image centre — the coverage a hurried user gets)."""
+    rng = np.random.default_rng(seed)
+    cam = SyntheticCamera(model, np.zeros(3), np.zeros(3), options or RenderOptions(
+        table_grey=0.35, blur_sigma_px=0.5, noise_sigma=1.5, seed=seed))
+    nx, ny = board.getChessboardSize()
+    sq = board.getSquareLength()
+    centre_b = np.array([nx * sq / 2, ny * sq / 2, 0.0])
+    width_m = nx * sq
+    views = []
+    for k in range(n):
+        if poor:
+            u, v = rng.uniform(0.4, 0.6), rng.uniform(0.4, 0.6)
+            ax, ay, az = rng.normal(0, 3, 3)
+            dist_m = 2.5 * width_m * model.fx / model.width
+        else:
+            gx, gy = k % 3, (k // 3) % 3
+            u = (gx + 0.5) / 3 + rng.uniform(-0.08, 0.08)
+            v = (gy + 0.5) / 3 + rng.uniform(-0.08, 0.08)
+            ax, ay = rng.uniform(-45, 45, 2)
+            az = rng.uniform(-20, 20)
+            dist_m = rng.uniform(1.3, 2.0) * width_m * model.fx / model.width
+        R = cv2.Rodrigues(np.radians([ax, ay, az]))[0]
+        ray = np.linalg.inv(model.camera_matrix) @ [u * model.width, v * model.height, 1.0]
+        target = ray / ray[2] * dist_m
+        tvec = target - R @ centre_b
+        rvec = cv2.Rodrigues(R)[0].reshape(3)
+        views.append(cam.render_planes([charuco_plane(board, rvec, tvec)]))
+    return views
