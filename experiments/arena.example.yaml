@@ -8,10 +8,10 @@ dictionary: DICT_4X4_50
 corner_markers:
   size_m: 0.08
   positions:            # id: [x_m, y_m] of each marker's centre
-    0: [-0.75, -0.35]
-    1: [1.45, -0.35]
-    2: [1.45, 1.50]
-    3: [-0.75, 1.50]
+    0: [-0.60, 0.05]
+    1: [1.25, 0.05]
+    2: [1.25, 1.45]
+    3: [-0.60, 1.45]
 robot_markers:
   size_m: 0.05          # side of the black square (not the white quiet zone)
   height_m: 0.05        # marker surface above the table
