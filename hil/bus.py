@@ -55,9 +55,18 @@ def zenoh_config(endpoints: BusEndpoints) -> zenoh.Config:
                       "true" if endpoints.multicast_scouting else "false")
     conf.insert_json5("listen/endpoints", json.dumps(endpoints.listen))
     conf.insert_json5("connect/endpoints", json.dumps(endpoints.connect))
+    # endpoints are explicit: do not spend the default 500 ms scouting at start-up
+    conf.insert_json5("scouting/delay", "0")
     for key, value in endpoints.extra_json5.items():
         conf.insert_json5(key, value)
     return conf
+
+
+def _host_of(endpoint: str) -> str:
+    """``tcp/127.0.0.1:7447`` → ``127.0.0.1`` (an unspecified host stays loopback)."""
+    hostport = endpoint.split("/", 1)[-1].split("#", 1)[0]
+    host = hostport.rsplit(":", 1)[0]
+    return "127.0.0.1" if host in ("", "0.0.0.0", "[::]") else host
 
 
 def encode(msg: Mapping[str, Any]) -> bytes:
@@ -172,7 +181,10 @@ class RunBus:
     def peer_endpoints(self) -> BusEndpoints:
         """Endpoints for another session (agent, recorder) to join this run's bus."""
         connect = [e for e in self.endpoints.listen] + list(self.endpoints.connect)
-        return BusEndpoints(listen=[], connect=connect,
+        # zenoh peers do not forward for each other: each session listens too (ephemeral port on
+        # the run's host) so that gossip connects agents, recorder and runner directly
+        host = _host_of(self.endpoints.listen[0]) if self.endpoints.listen else "127.0.0.1"
+        return BusEndpoints(listen=[f"tcp/{host}:0"], connect=connect,
                             multicast_scouting=self.endpoints.multicast_scouting,
                             extra_json5=self.endpoints.extra_json5)
 

@@ -294,15 +294,16 @@ class Runner:
         """Send hello samples until every subscriber has seen one: no first sample is lost."""
         deadline = time.monotonic() + self.opts.lockstep_timeout_s
         robots = sorted({s for a in agents for s in a.state_inputs} | set(self.exp.robots))
-        aux_src = sorted({s for a in agents for s in a.aux_inputs})
+        # every agent may publish aux: the tap must hear each of those sessions too
+        wanted = {f"state/{r}" for r in robots} | {f"aux/{r}" for r in ports}
         while True:
             for r in robots:
                 bus.put(bus.key("state", r), {"robot": r, "hello": True, "tick": -1, "t_s": 0})
-            for r in aux_src:
-                ports[r].publish_aux({"robot": r, "hello": True, "tick": -1, "t_s": 0})
+            for r, port in ports.items():
+                port.publish_aux({"robot": r, "hello": True, "tick": -1, "t_s": 0})
             time.sleep(0.005)
             ready = all(p.states.joined() and p.aux.joined() for p in ports.values())
-            if ready and all(f"state/{r}" in tap.hello for r in robots):
+            if ready and wanted <= tap.hello:
                 return
             if time.monotonic() > deadline:
                 raise HilError("bus: agents did not join the run's Zenoh session in time")
