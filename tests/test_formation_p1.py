@@ -1,0 +1,196 @@
+"""P1 controllers: head-point kinematics, errors, the coupled solve (eq. 35), ANFFC adaptation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hil.control import formation_p1 as fp
+from hil.control.fuzzy import centroid_output
+from sim_backends.diffdrive import EPUCK_GEOMETRY, P1_GEOMETRY, DiffDrive
+
+A_FF = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+B = np.array([1.0, 0.0, 1.0])
+Z0 = np.array([[0.0, 1.1], [0.0, 0.8], [0.0, 0.3]])      # initial head points F1..F3
+P = np.array([[-0.2, 0.2], [-0.4, 0.0], [-0.2, -0.2]])
+ZL, PL = np.array([0.0, 0.6]), np.array([0.0, 0.0])
+
+
+# kinematics ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("theta", [0.0, 0.7, -2.0, math.pi])
+def test_wheel_speeds_invert_t(theta):
+    g = P1_GEOMETRY
+    wl, wr = fp.wheel_speeds_rad_s(0.05, -0.03, theta, g.wheel_radius_m, g.half_axle_m,
+                                   g.head_offset_m)
+    T = fp.head_jacobian(theta, g.wheel_radius_m, g.half_axle_m, g.head_offset_m)
+    np.testing.assert_allclose(T @ [wl, wr], [0.05, -0.03], atol=1e-12)
+    assert np.linalg.det(T) == pytest.approx(g.wheel_radius_m**2 * 0.5 * g.head_offset_m
+                                             / g.half_axle_m)
+
+
+def test_head_point_moves_with_commanded_velocity_on_the_plant():
+    g = EPUCK_GEOMETRY
+    plant = DiffDrive.from_head_point(g, 0.0, 0.5, theta_rad=0.4)
+    xh0 = np.array(plant.head_point())
+    wl, wr = fp.wheel_speeds_rad_s(0.03, 0.05, plant.theta_rad, g.wheel_radius_m,
+                                   g.half_axle_m, g.head_offset_m)
+    plant.set_wheel_speeds(wl, wr)
+    plant.step(1e-4)
+    np.testing.assert_allclose((np.array(plant.head_point()) - xh0) / 1e-4, [0.03, 0.05],
+                               atol=1e-4)
+    assert fp.head_point_m(plant.x_m, plant.y_m, plant.theta_rad, g.head_offset_m) == \
+        pytest.approx(plant.head_point())
+
+
+def test_saturation_modes():
+    lim = 2 * math.pi
+    wl, wr, sat = fp.saturate_wheels(9.0, 3.0, lim, "scale")
+    assert sat and max(abs(wl), abs(wr)) == pytest.approx(lim) and wl / wr == pytest.approx(3.0)
+    wl, wr, sat = fp.saturate_wheels(9.0, 3.0, lim, "clip")
+    assert sat and (wl, wr) == (pytest.approx(lim), 3.0)
+    assert fp.saturate_wheels(1.0, -2.0, lim, "scale") == (1.0, -2.0, False)
+    assert fp.saturate_wheels(9.0, 3.0, lim, "none") == (9.0, 3.0, True)
+    assert fp.saturate_wheels(9.0, 3.0, math.inf, "scale") == (9.0, 3.0, False)
+
+
+# errors ----------------------------------------------------------------------------------------
+def test_initial_errors_of_the_paper_case():
+    E = fp.formation_errors_m(Z0, P, A_FF, B, ZL, PL)
+    np.testing.assert_allclose(E, [[0.0, 0.4], [0.2, -0.1], [0.2, -0.1]], atol=1e-12)
+    e1 = fp.formation_error_m(Z0[0], P[0], [(1.0, Z0[1], P[1])], 1.0, ZL, PL)
+    np.testing.assert_allclose(e1, E[0])
+    e2 = fp.formation_error_m(Z0[1], P[1], [(1.0, Z0[0], P[0])])
+    np.testing.assert_allclose(e2, E[1])
+    with pytest.raises(ValueError):
+        fp.formation_error_m(Z0[0], P[0], [], 1.0)
+
+
+def test_errors_vanish_in_formation_and_batch():
+    Zf = P + np.array([0.3, -0.1])
+    np.testing.assert_allclose(fp.formation_errors_m(Zf, P, A_FF, B, PL + [0.3, -0.1], PL), 0,
+                               atol=1e-12)
+    batch = fp.formation_errors_m(np.stack([Z0, Zf]), P, A_FF, B,
+                                  np.stack([ZL, PL + [0.3, -0.1]]), PL)
+    assert batch.shape == (2, 3, 2)
+    np.testing.assert_allclose(batch[0], fp.formation_errors_m(Z0, P, A_FF, B, ZL, PL))
+
+
+# coupled solve -------------------------------------------------------------------------------
+def test_solve_matches_direct_kronecker_solve_and_eq21_rows():
+    rng = np.random.default_rng(3)
+    R = rng.normal(size=(3, 2))
+    c1 = 3.0
+    U = fp.solve_coupled_m_s(A_FF, B, c1, R)
+    Lb = np.diag(A_FF.sum(1) + B) - A_FF
+    big = np.kron(c1 * Lb, np.eye(2))
+    np.testing.assert_allclose(U.reshape(-1), np.linalg.solve(big, R.reshape(-1)))
+    # eq. 21 identity: each row is u_i = [c1(b_i+Σa_ij)]⁻¹[R_i + c1 Σ a_ij u_j]
+    for i in range(3):
+        nb = [j for j in range(3) if A_FF[i, j] > 0]
+        u_i = fp.local_command_m_s(R[i], c1, A_FF[i, nb], B[i], U[nb])
+        np.testing.assert_allclose(u_i, U[i], atol=1e-12)
+
+
+def test_singular_system_is_reported():
+    with pytest.raises(ValueError, match="singular"):
+        fp.solve_coupled_m_s(A_FF, np.zeros(3), 3.0, np.ones((3, 2)))
+    with pytest.raises(ValueError, match="no neighbours"):
+        fp.local_command_m_s([0.1, 0.1], 3.0, np.zeros(0), 0.0, np.zeros((0, 2)))
+
+
+def test_eq35_commands_give_the_designed_sliding_dynamics():
+    """With ż = u (no δ), U from eq. 35 makes c1 ė + c2 e = û_NFC + u_c for every follower."""
+    params = fp.ANFFCParams(robust="boundary", boundary_width=0.05, E0=0.02)
+    states = [fp.ANFFCState.initial(params) for _ in range(3)]
+    u_leader = np.array([0.1, 0.04])
+    E = fp.formation_errors_m(Z0, P, A_FF, B, ZL, PL)
+    locals_ = [fp.anffc_local(states[i], E[i], B[i], u_leader, params, 0.1) for i in range(3)]
+    U = fp.solve_coupled_m_s(A_FF, B, params.c1, np.array([lc.bracket_m_s for lc in locals_]))
+    Lb = np.diag(A_FF.sum(1) + B) - A_FF
+    e_dot = Lb @ U - B[:, None] * u_leader          # ė = (L̄+B)U − b u_n
+    for i, lc in enumerate(locals_):
+        np.testing.assert_allclose(params.c1 * e_dot[i] + params.c2 * E[i],
+                                   lc.u_nfc_m_s + lc.u_c_m_s, atol=1e-12)
+
+
+# ANFFC adaptation ----------------------------------------------------------------------------
+def test_adaptation_moves_estimates_to_reduce_s():
+    params = fp.ANFFCParams()
+    st = fp.ANFFCState.initial(params)
+    e = np.array([0.2, -0.2])                        # S_x > 0, S_y < 0
+    lc = fp.anffc_local(st, e, 1.0, np.zeros(2), params, 0.1)
+    assert lc.S[0] > 0 > lc.S[1]
+    nxt = lc.next_state
+    dtheta = nxt.theta_hat - st.theta_hat
+    assert np.all(dtheta[0] < 0) and np.all(dtheta[1] > 0)
+    # every estimate's update lowers û where S > 0 and raises it where S < 0
+    u_old = centroid_output(lc.S, st.C_hat, st.sigma_hat, st.theta_hat)
+    for C, sig, th in ((nxt.C_hat, st.sigma_hat, st.theta_hat),
+                       (st.C_hat, nxt.sigma_hat, st.theta_hat),
+                       (st.C_hat, st.sigma_hat, nxt.theta_hat)):
+        u_new = centroid_output(lc.S, C, sig, th)
+        assert u_new[0] < u_old[0] and u_new[1] > u_old[1]
+    # Ê grows with |S|, exactly r1|S|dt
+    np.testing.assert_allclose(nxt.E_hat - st.E_hat, params.r1 * np.abs(lc.S) * 0.1)
+    np.testing.assert_allclose(nxt.integral_m_s, e * 0.1)
+    assert lc.S == pytest.approx(params.c1 * e + params.c2 * e * 0.1)
+    # the state is not mutated
+    np.testing.assert_array_equal(st.theta_hat[0], params.theta0)
+
+
+def test_adaptive_loop_drives_s_to_zero():
+    """Closed scalar loop Ṡ = û(S) + u_c + ε with a constant unknown ε: S → small."""
+    params = fp.ANFFCParams(robust="boundary", boundary_width=0.02, r1=0.5)
+    st = fp.ANFFCState.initial(params)
+    x, dt, eps = np.array([0.3, -0.3]), 0.01, np.array([0.05, -0.05])
+    S_hist = []
+    for _ in range(3000):
+        # e itself is the state of ė = (û + u_c + ε − c2 e)/c1, so that Ṡ = û + u_c + ε
+        lc = fp.anffc_local(st, x, 0.0, np.zeros(2), params, dt)
+        x = x + dt * (lc.u_nfc_m_s + lc.u_c_m_s + eps - params.c2 * x) / params.c1
+        st = lc.next_state
+        S_hist.append(lc.S)
+    assert np.all(np.abs(S_hist[-1]) < 0.05 * np.abs(S_hist[0]))
+    assert np.all(st.E_hat > 0)
+
+
+def test_sigma_floor():
+    params = fp.ANFFCParams(r3=1e6, sigma_min=0.1)
+    lc = fp.anffc_local(fp.ANFFCState.initial(params), np.array([0.3, 0.1]), 1.0, np.zeros(2),
+                        params, 0.1)
+    assert np.all(lc.next_state.sigma_hat >= 0.1)
+
+
+def test_robust_term_sgn_and_boundary_layer():
+    S = np.array([-1.0, -0.01, 0.0, 0.02, 0.5])
+    E = np.full(5, 0.2)
+    np.testing.assert_allclose(fp.robust_term(S, E, "sgn"), -0.2 * np.sign(S))
+    bl = fp.robust_term(S, E, "boundary", 0.05)
+    np.testing.assert_allclose(bl, [0.2, 0.04, 0.0, -0.08, -0.2])
+    with pytest.raises(ValueError):
+        fp.robust_term(S, E, "tanh")  # type: ignore[arg-type]
+    # the option reaches the control law
+    st = fp.ANFFCState.initial(fp.ANFFCParams(E0=0.1))
+    e = np.array([0.001, 0.0])
+    u_sgn = fp.anffc_local(st, e, 1.0, np.zeros(2), fp.ANFFCParams(E0=0.1), 0.1).u_c_m_s
+    u_bl = fp.anffc_local(st, e, 1.0, np.zeros(2),
+                          fp.ANFFCParams(E0=0.1, robust="boundary", boundary_width=0.05),
+                          0.1).u_c_m_s
+    assert u_sgn[0] == pytest.approx(-0.1) and -0.1 < u_bl[0] < 0
+
+
+# CA and NFC --------------------------------------------------------------------------------------
+def test_ca_and_nfc_laws():
+    e = np.array([0.1, -0.2])
+    np.testing.assert_allclose(fp.ca_velocity_m_s(e, fp.CAParams(k_1_s=2.0)), [-0.2, 0.4])
+    p = fp.NFCParams()
+    u, S, st = fp.nfc_step(fp.IntegralState.zero(), e, p, 0.1, degree=2.0)
+    np.testing.assert_allclose(S, 3 * e + 2 * 0.1 * e)
+    ref = centroid_output(S, p.centres, p.sigmas, p.theta) / (3.0 * 2.0)
+    np.testing.assert_allclose(u, ref)
+    assert u[0] < 0 < u[1]                     # opposes the error
+    u2, _, _ = fp.nfc_step(fp.IntegralState.zero(), e, fp.NFCParams(normalise=False), 0.1)
+    np.testing.assert_allclose(u2, ref * 6.0)
+    np.testing.assert_allclose(st.integral_m_s, e * 0.1)
