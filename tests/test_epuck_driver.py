@@ -173,3 +173,15 @@ def test_wall_clock_fake_without_plant():
         dev.set_wheel_speeds_rad_s(math.pi, math.pi)
     finally:
         dev.close()
+
+
+def test_second_client_on_the_same_port_is_told_busy():
+    from drivers.epuck_fake import FakeEPuck
+    from hil.errors import DeviceError
+    with FakeEPuck(model="epuck1") as fake:
+        first = open_device(fake.url, name="a")
+        try:
+            with pytest.raises(DeviceError, match="port busy"):
+                open_device(fake.url, name="b")
+        finally:
+            first.close()
