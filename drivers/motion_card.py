@@ -1,0 +1,198 @@
+"""The generic motion-card interface (per axis: enable, torque, encoder, switches, homing, faults,
+kill) and the SCARA arm device built on any card; the CAN / CiA 402 card is ``scara_canopen``.
+
+Paper P3 used an NI 7350-class PCI card reachable only through a 32-bit Windows DLL; this
+interface names what such a card offers so the arm's safety logic is written once, here.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import ClassVar
+
+from drivers.base import Device, SafetyStop
+
+
+@dataclass(frozen=True)
+class AxisStatus:
+    """One axis's latched feedback (as of the last ``exchange``)."""
+
+    position_counts: int
+    velocity_counts_s: float
+    enabled: bool
+    fault: str            #: "" when healthy, else what the drive reported
+    limit_negative: bool
+    limit_positive: bool
+    home_switch: bool
+    statusword: int = 0   #: drive status word (CiA 402), 0 where the card has none
+    state: str = ""       #: drive state name, e.g. "OPERATION ENABLED"
+
+
+class MotionCard(ABC):
+    """A multi-axis motion card commanded in torque. Axes are numbered 0 … n−1.
+
+    Commands written with ``set_torque_nm`` take effect at the next ``exchange()``, which also
+    latches the feedback returned by ``status``: one exchange per control period (on a CAN card,
+    one SYNC cycle; on a PCI card, a DAC write and an encoder read).
+    """
+
+    #: Encoder counts per joint revolution (after quadrature), per axis.
+    counts_per_rev: tuple[int, ...] = ()
+
+    @property
+    @abstractmethod
+    def n_axes(self) -> int: ...
+
+    @abstractmethod
+    def open(self) -> None:
+        """Connect and bring every axis to 'enabled, zero torque'."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Torque off and disconnect; safe to call twice."""
+
+    @abstractmethod
+    def enable(self, axis: int) -> None: ...
+
+    @abstractmethod
+    def disable(self, axis: int) -> None: ...
+
+    @abstractmethod
+    def set_torque_nm(self, axis: int, tau_nm: float) -> float:
+        """Queue a torque [N·m]; return the value the card will apply (saturated, quantised)."""
+
+    def set_position_demand_rad(self, axis: int, q_rad: float) -> None:  # noqa: B027
+        """The position the axis should be at, for the card's following-error monitor (optional)."""
+
+    @abstractmethod
+    def exchange(self) -> None:
+        """Apply queued commands and latch feedback (one control cycle)."""
+
+    @abstractmethod
+    def status(self, axis: int) -> AxisStatus: ...
+
+    @abstractmethod
+    def home(self, axis: int) -> bool:
+        """Run the card's homing procedure on ``axis``; True when homed."""
+
+    @abstractmethod
+    def reset_fault(self, axis: int) -> None: ...
+
+    @abstractmethod
+    def kill(self, axis: int | None = None) -> None:
+        """Torque off now (quick stop) on ``axis`` or every axis. Must not raise."""
+
+    def alarms(self) -> list[str]:
+        """Card-level problems noticed since the last call (lost link, heartbeat, EMCY …)."""
+        return []
+
+    # unit conversion ---------------------------------------------------------------------
+    def counts_to_rad(self, axis: int, counts: float) -> float:
+        return counts * 2 * math.pi / self.counts_per_rev[axis]
+
+    def position_rad(self, axis: int) -> float:
+        return self.counts_to_rad(axis, self.status(axis).position_counts)
+
+    def velocity_rad_s(self, axis: int) -> float:
+        return self.counts_to_rad(axis, self.status(axis).velocity_counts_s)
+
+
+class ScaraArm(Device):
+    """A two-joint SCARA (waist = axis 0, elbow = axis 1) on a motion card, commanded in torque.
+
+    ``apply({"tau1_nm", "tau2_nm"[, "q1_ref_rad", "q2_ref_rad"]})`` queues the torques (and the
+    reference for the card's following-error monitor), runs one card exchange and returns the
+    torques the card applies. ``read()`` gives ``q1_rad, q2_rad, dq1_rad_s, dq2_rad_s`` plus counts,
+    switch states and status words. A limit switch, a drive fault, a card alarm or an interrupt
+    kills torque on every axis, emits a ``safety_stop`` event and raises ``SafetyStop``.
+    """
+
+    kind: ClassVar[str] = "arm"
+    joints: ClassVar[tuple[str, ...]] = ("1", "2")
+
+    def __init__(self, name: str, card: MotionCard) -> None:
+        super().__init__(name)
+        self.card = card
+        self._tripped = ""
+        self.applied_nm = [0.0] * len(self.joints)
+
+    # lifecycle ---------------------------------------------------------------------------
+    def _open(self) -> None:
+        self._tripped = ""
+        self.card.open()
+
+    def _close(self) -> None:
+        self.card.close()
+
+    def stop(self) -> None:
+        self.card.kill()
+        self.applied_nm = [0.0] * len(self.joints)
+
+    # control ------------------------------------------------------------------------------
+    def apply(self, command: Mapping[str, float]) -> dict[str, float]:
+        if self._tripped:
+            raise SafetyStop(self.name, self._tripped)
+        try:
+            for axis, j in enumerate(self.joints):
+                self.applied_nm[axis] = self.card.set_torque_nm(axis, float(command[f"tau{j}_nm"]))
+                ref = command.get(f"q{j}_ref_rad")
+                if ref is not None:
+                    self.card.set_position_demand_rad(axis, float(ref))
+            self.card.exchange()
+        except KeyboardInterrupt:
+            self._trip("interrupt", raise_stop=False)
+            raise
+        except SafetyStop:
+            raise
+        except Exception as exc:  # a dead link or a drive that stopped answering
+            self._trip(f"motion card exchange failed: {exc}")
+        self._check()
+        return {f"tau{j}_nm": self.applied_nm[a] for a, j in enumerate(self.joints)}
+
+    def read(self) -> dict[str, float]:
+        if self._tripped:
+            raise SafetyStop(self.name, self._tripped)
+        self._check()
+        out: dict[str, float] = {}
+        for axis, j in enumerate(self.joints):
+            st = self.card.status(axis)
+            out[f"q{j}_rad"] = self.card.counts_to_rad(axis, st.position_counts)
+            out[f"dq{j}_rad_s"] = self.card.counts_to_rad(axis, st.velocity_counts_s)
+        for axis, j in enumerate(self.joints):
+            st = self.card.status(axis)
+            out[f"q{j}_counts"] = float(st.position_counts)
+            out[f"limit{j}_neg"] = float(st.limit_negative)
+            out[f"limit{j}_pos"] = float(st.limit_positive)
+            out[f"home{j}"] = float(st.home_switch)
+            out[f"statusword{j}"] = float(st.statusword)
+        return out
+
+    def home(self) -> bool:
+        """Home every axis with the card's procedure."""
+        return all(self.card.home(axis) for axis in range(len(self.joints)))
+
+    # safety -------------------------------------------------------------------------------
+    def _check(self) -> None:
+        alarms = self.card.alarms()
+        if alarms:
+            self._trip("; ".join(alarms))
+        for axis, j in enumerate(self.joints):
+            st = self.card.status(axis)
+            if st.fault:
+                self._trip(f"joint {j} drive fault: {st.fault}")
+            if st.limit_negative or st.limit_positive:
+                side = "negative" if st.limit_negative else "positive"
+                self._trip(f"joint {j} reached its {side} limit switch "
+                           f"({self.card.counts_to_rad(axis, st.position_counts):+.3f} rad)")
+
+    def _trip(self, reason: str, *, raise_stop: bool = True) -> None:
+        self.card.kill()
+        self.applied_nm = [0.0] * len(self.joints)
+        if not self._tripped:
+            self._tripped = reason
+            self.emit("safety_stop", f"torque off on every axis: {reason}", reason=reason)
+        if raise_stop:
+            raise SafetyStop(self.name, reason)
