@@ -199,9 +199,8 @@ class Cia402Card(MotionCard):
                 node = canopen.RemoteNode(nid, cia402_object_dictionary(nid))
                 net.add_node(node)
                 ax = _Axis(node)
-                node.nmt.add_heartbeat_callback(
-                    lambda state, ax=ax: ax.bootup.set() if state == 0 else None)
-                node.emcy.add_callback(lambda e, ax=ax: self._on_emcy(ax, e))
+                node.nmt.add_heartbeat_callback(self._bootup_callback(ax))
+                node.emcy.add_callback(self._emcy_callback(ax))
                 self.axes.append(ax)
             for ax in self.axes:          # NMT reset communication → boot-up → PRE-OPERATIONAL
                 ax.bootup.clear()
@@ -239,7 +238,7 @@ class Cia402Card(MotionCard):
                                          f"failed: {exc}") from None
 
     def _configure(self, ax: _Axis) -> None:
-        nid = ax.node.id
+        nid = ax.node.id or 0
         dtype = self._sdo_read(ax, 0x1000)
         if dtype & 0xFFFF != 402:
             raise DeviceError(self.name, f"node {nid}: device type 0x{dtype:08X} is not a CiA 402 "
@@ -278,6 +277,18 @@ class Cia402Card(MotionCard):
                                          f"{CST_MODE} (cyclic synchronous torque)")
 
     # callbacks (canopen's receive thread: never block here) -------------------------------
+    @staticmethod
+    def _bootup_callback(ax: _Axis) -> Callable[[int], None]:
+        def on_heartbeat(state: int) -> None:
+            if state == 0:  # the boot-up message
+                ax.bootup.set()
+        return on_heartbeat
+
+    def _emcy_callback(self, ax: _Axis) -> Callable[[canopen.emcy.EmcyError], None]:
+        def on_emcy(err: canopen.emcy.EmcyError) -> None:
+            self._on_emcy(ax, err)
+        return on_emcy
+
     def _on_tpdo(self, ax: _Axis, k: int, pdo_map: Any) -> None:
         values = {int(v.index): int(v.raw) for v in pdo_map}
         with self._cond:
@@ -481,7 +492,7 @@ _channel_ids = itertools.count()
 
 
 class CanopenScara(ScaraArm):
-    """The SCARA arm over CiA 402 drives (``scara+canopen``) or their simulation (``scara+fake``)."""
+    """The SCARA arm on CiA 402 drives (``scara+canopen``) or their simulation (``scara+fake``)."""
 
     def __init__(self, name: str, card: Cia402Card, rack: Any = None) -> None:
         super().__init__(name, card)

@@ -134,7 +134,9 @@ class SimulatedDrive:
             self._state_machine()
 
     def _param(self, index: int) -> int:
-        return int(self.node.sdo[index].raw)
+        var = self.node.sdo[index]
+        assert isinstance(var, canopen.sdo.SdoVariable)
+        return int(var.raw)
 
     # CiA 402 state machine (drive side) -------------------------------------------------------
     def boot(self) -> None:

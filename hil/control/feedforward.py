@@ -40,9 +40,12 @@ class FeedForwardNet:
 
     # persistence -------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
-        extra = {} if self.rms_error_nm is None else {"rms_error_nm": self.rms_error_nm}
-        np.savez(path, w=self.w, b=self.b, v=self.v, c=self.c, x_mean=self.x_mean,
-                 x_scale=self.x_scale, y_scale=self.y_scale, **extra)
+        arrays: dict[str, np.ndarray] = dict(w=self.w, b=self.b, v=self.v, c=self.c,
+                                             x_mean=self.x_mean, x_scale=self.x_scale,
+                                             y_scale=self.y_scale)
+        if self.rms_error_nm is not None:
+            arrays["rms_error_nm"] = self.rms_error_nm
+        np.savez(path, **arrays)  # type: ignore[arg-type]
 
     @classmethod
     def load(cls, path: str | Path) -> FeedForwardNet:

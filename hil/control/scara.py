@@ -90,7 +90,7 @@ def anfc_init(flc: FlcGains) -> AnfcState:
 def anfc_step(e_rad: np.ndarray, de_rad_s: np.ndarray, tau_ff_nm: np.ndarray, state: AnfcState,
               flc: FlcGains, adapt: AdaptiveGain, dt_s: float) \
         -> tuple[np.ndarray, np.ndarray, AnfcState]:
-    """u = τ_FF + u_FB(k); returns (u, u_FB, next state). k is updated after use (explicit Euler)."""
+    """u = τ_FF + u_FB(k); returns (u, u_FB, next state); k is updated after use (Euler)."""
     u_fb = flc_step(e_rad, de_rad_s, flc, state.k)
     dk = np.asarray(adapt.gamma) * (np.abs(e_rad) + np.asarray(adapt.lam) * np.abs(de_rad_s))
     k_next = np.clip(state.k + dk * dt_s, np.asarray(adapt.k_min), np.asarray(adapt.k_max))

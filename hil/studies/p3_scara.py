@@ -1,11 +1,11 @@
 """Paper P3: SCARA joint tracking under PD, FLC (eq. 10) and ANFC (adaptive FLC + ANN feed-forward).
 
-Sections: ``reference`` (θ_d = A sin(2π f t) on both joints), ``controllers`` (name → kind pd | flc |
-anfc and gains; ``enabled: false`` leaves one out), ``feedforward`` (path of the trained 4-10-2
-network, relative to the YAML), ``cases`` (name → plant parameter overrides), ``paper`` (how the
-paper scores: ``emax_after_s``; figures only, so no published numbers). Metrics per run:
-RMS_joint{1,2}_rad over the whole run and emax_joint{1,2}_rad after ``emax_after_s``; checks:
-PD > FLC > ANFC on each.
+Sections: ``reference`` (θ_d = A sin(2π f t) on both joints); ``controllers`` (name → kind
+pd | flc | anfc and gains; ``enabled: false`` leaves one out); ``feedforward`` (path of the
+trained 4-10-2 network, relative to the YAML); ``cases`` (name → plant parameter overrides);
+``paper`` (how the paper scores: ``emax_after_s``; figures only, so no published numbers).
+Metrics per run: RMS_joint{1,2}_rad over the whole run and emax_joint{1,2}_rad after
+``emax_after_s``; checks: PD > FLC > ANFC on each.
 """
 
 from __future__ import annotations
@@ -31,8 +31,7 @@ from hil.control.scara import (
     flc_step,
     pd_step,
 )
-from hil.errors import ConfigError
-from hil.studies.base import AgentLogic, Check, RobotSpec, RunData, RunResult, RunSpec, Study, State
+from hil.studies.base import AgentLogic, Check, RobotSpec, RunData, RunResult, RunSpec, State, Study
 from sim_backends.base import World
 from sim_backends.scara import ScaraParams, ScaraPlant
 
@@ -135,10 +134,13 @@ class P3Scara(Study):
 
         ref = doc["reference"]
         ref.check_keys({"amplitude_deg", "frequency_hz", "offset_deg"})
-        self.ref = SineReference(
-            amplitude_rad=math.radians(ref.get("amplitude_deg", 50.0).as_float(min=0, max=135)),
-            frequency_hz=ref.get("frequency_hz", 0.056).as_float(positive=True),
-            offset_rad=math.radians(ref.get("offset_deg", 0.0).as_float(min=-135, max=135)))
+        amp, freq, off = (ref.get(k, d) for k, d in (("amplitude_deg", 50.0),
+                                                      ("frequency_hz", 0.056),
+                                                      ("offset_deg", 0.0)))
+        assert amp is not None and freq is not None and off is not None
+        self.ref = SineReference(amplitude_rad=math.radians(amp.as_float(min=0, max=135)),
+                                 frequency_hz=freq.as_float(positive=True),
+                                 offset_rad=math.radians(off.as_float(min=-135, max=135)))
 
         ctrls = doc["controllers"]
         self.controllers = []
