@@ -16,7 +16,7 @@ period_s: 0.1          # the paper's sampling time (100 ms)
 duration_s: 10         # simulation length of Table 2 (the e-puck experiments ran 15 s)
 seed: 2013
 pose_source: {kind: truth}
-sim: {device: "diffdrive+sim://"}
+sim: {device: "epuck+fake://?model={model}"}   # protocol-exact fake e-puck on a pty (binary sercom); "diffdrive+sim://" skips the wire
 
 # Robots. `initial` is the HEAD point (x_h, y_h) [m] of the paper plus the heading [rad].
 # The paper gives no headings: we start every robot facing +x (theta_rad: 0), the direction of
@@ -54,18 +54,22 @@ formation:
 controllers:
   # CA — "conventional consensus" of ref. [25], not given in the paper. RECONSTRUCTED as the
   # first-order leader-following consensus u_i = −k e_i (e_i of eq. 12), no leader velocity
-  # feed-forward: it lags a moving leader by ≈ v/k. The paper leaves k open; we take
-  # k = 3 1/s, equal to c1 times the NFC's small-signal slope (≈ 1, see NFC), so CA and
-  # NFC have the same proportional action and differ by NFC's integral term and nonlinearity.
+  # feed-forward: it lags a moving leader by ≈ v/k. The paper leaves k open; we take k = 1 1/s,
+  # the protocol u_i = −Σ a_ij(ξ_i − ξ_j) − b_i(ξ_i − ξ_n) with the paper's unit weights and no
+  # extra gain (with k = 3 our CA beats NFC under the e-puck limit: the ordering depends on k).
   CA:
     k_1_s: 1.0
   # NFC — the fixed neuro-fuzzy controller of Fig. 2 / Table 1: input S = c1 e + c2 ∫e,
   # 6 Gaussian sets NB NM NS PS PM PB, centroid of singletons; rules NB→PB … PB→NB, i.e.
   # `theta` is listed paired with the centres (NB first): the NB set's singleton is +1.
-  # law: direct → u = output_scale · θᵀξ(S) is the head-point velocity (no leader
-  # feed-forward; papers.md §P1). law: eq21 would use eq. 21 with fixed parameters (an
-  # ablation, not the baseline). The output scale [m/s] is not given: 1.0 keeps the
-  # singletons in m/s like the ANFFC's θ̂(0).
+  # Parameters are the ANFFC's initial values, never adapted.
+  # law: direct → u_i = g_i θᵀξ(S_i) is the head-point velocity (no leader or neighbour
+  # feed-forward; papers.md §P1). The paper does not give the output gain: with
+  # normalise: true, g_i = output_scale_m_s / (c1 (b_i + Σ_j a_ij)) — eq. 21's factor, so the
+  # fuzzy term drives Ṡ_i exactly as in the ANFFC and NFC differs from ANFFC only by the
+  # missing feed-forward, adaptation and robust term. (normalise: false, scale 1 makes NFC a
+  # high-gain controller that beats ANFFC on the unlimited p1_paper geometry.)
+  # law: eq21 would use eq. 21 with fixed parameters (an ablation, not the baseline).
   NFC:
     c1: 3.0
     c2: 2.0

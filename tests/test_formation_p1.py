@@ -194,3 +194,45 @@ def test_ca_and_nfc_laws():
     u2, _, _ = fp.nfc_step(fp.IntegralState.zero(), e, fp.NFCParams(normalise=False), 0.1)
     np.testing.assert_allclose(u2, ref * 6.0)
     np.testing.assert_allclose(st.integral_m_s, e * 0.1)
+
+
+# leader-velocity expressions (hil.control.expr) ---------------------------------------------------
+def test_expressions_evaluate_the_whitelist():
+    from hil.control.expr import compile_expression
+
+    assert compile_expression("0.08*cos(0.2*t)")(t=0.0) == pytest.approx(0.08)
+    assert compile_expression("0.08*cos(0.2*t)")(t=5.0) == pytest.approx(0.08 * math.cos(1.0))
+    assert compile_expression(0.1)(t=3.0) == 0.1
+    e = compile_expression("-sqrt(abs(t - 4)) + 2**2 / exp(0) + sin(pi/2) - tan(0) + +1")
+    assert e(t=0.0) == pytest.approx(-2.0 + 4.0 + 1.0 + 1.0)
+
+
+@pytest.mark.parametrize("text, msg", [
+    ("__import__('os').system('true')", "only calls of"),
+    ("t.__class__", "Attribute is not allowed"),
+    ("x + 1", "unknown name 'x'"),
+    ("[1, 2]", "List is not allowed"),
+    ("t if t else 1", "IfExp is not allowed"),
+    ("2 % 3", "Mod is not allowed"),
+    ("sin(1, 2)", "exactly one argument"),
+    ("'abc'", "only numbers"),
+    ("0.1 +", "cannot parse"),
+    ("", "empty"),
+    (True, "boolean"),
+])
+def test_expressions_reject_everything_else(text, msg):
+    from hil.control.expr import compile_expression
+
+    with pytest.raises(ValueError, match=msg):
+        compile_expression(text)
+
+
+def test_expression_runtime_errors_are_value_errors():
+    from hil.control.expr import compile_expression
+
+    with pytest.raises(ValueError, match="failed"):
+        compile_expression("1/(t-1)")(t=1.0)
+    with pytest.raises(ValueError, match="failed|not finite"):
+        compile_expression("exp(t)")(t=1e6)
+    with pytest.raises(ValueError, match="needs t"):
+        compile_expression("t")()
