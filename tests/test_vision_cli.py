@@ -1,0 +1,108 @@
+"""The vision commands on rendered files: board, markers, calibrate intrinsics/arena, track."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import pytest
+
+from hil.cli import main
+from vision.calibrate import charuco_board
+from vision.camera_model import load_camera
+from vision.scenes import reference_camera, reference_scene
+from vision.synthetic import charuco_views
+
+
+def write_arena(folder: Path, camera: str | None = "camera.yaml") -> Path:
+    scene = reference_scene(1280, 720)
+    corners = "\n".join(f"    {i}: [{x}, {y}]" for i, (x, y) in scene.arena.corners.items())
+    robots = "\n".join(f"  {r.name}: {r.marker_id}" for r in scene.arena.robots.values())
+    text = (f"dictionary: {scene.arena.dictionary}\ncorner_markers:\n  size_m: "
+            f"{scene.arena.corner_size_m}\n  positions:\n{corners}\n"
+            f"robot_markers: {{size_m: 0.05, height_m: 0.05}}\nrobots:\n{robots}\n")
+    if camera:
+        text += f"camera: {camera}\n"
+    path = folder / "arena.yaml"
+    path.write_text(text)
+    scene.model.save(folder / "camera.yaml")
+    return path
+
+
+def test_board_and_markers_sheets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["board", "--squares", "7x5", "--square-m", "0.03", "--marker-m", "0.022",
+                 "-o", str(tmp_path / "board.pdf")]) == 0
+    png = cv2.imread(str(tmp_path / "board.png"), cv2.IMREAD_GRAYSCALE)
+    # page = board (210 x 150 mm) + margins (40 mm, 52 mm) at 300 dpi
+    assert png.shape[1] == pytest.approx((210 + 40) / 25.4 * 300, abs=2)
+    assert (tmp_path / "board.pdf").read_bytes().startswith(b"%PDF")
+    arena = write_arena(tmp_path)
+    assert main(["markers", "--arena", str(arena), "-o", str(tmp_path / "m.pdf")]) == 0
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    found = []
+    for page in sorted(tmp_path.glob("m*.png")):
+        _, ids, _ = det.detectMarkers(cv2.imread(str(page), cv2.IMREAD_GRAYSCALE))
+        found += [int(i) for i in ids.reshape(-1)]
+    assert sorted(found) == [0, 1, 2, 3, *range(10, 18)]
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_calibrate_intrinsics_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    truth = reference_camera(960, 540)
+    board = charuco_board((7, 5), 0.03, 0.022, "DICT_5X5_100")
+    views = tmp_path / "views"
+    views.mkdir()
+    for i, img in enumerate(charuco_views(truth, board, 12, seed=7)):
+        cv2.imwrite(str(views / f"view_{i:02d}.png"), img)
+    out = tmp_path / "camera.yaml"
+    assert main(["calibrate", "intrinsics", str(views), "--squares", "7x5", "--square-m", "0.03",
+                 "--marker-m", "0.022", "--dictionary", "DICT_5X5_100", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "RMS reprojection error" in text and "per view:" in text and "coverage" in text
+    cam = load_camera(out)
+    assert cam.fx == pytest.approx(truth.fx, rel=0.01)
+    assert cam.cy == pytest.approx(truth.cy, rel=0.01)
+
+
+def test_calibrate_arena_and_track(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    arena = write_arena(tmp_path)
+    scene = reference_scene(1280, 720)
+    cv2.imwrite(str(tmp_path / "empty.png"), scene.camera.render_scene(scene.arena, {}))
+    assert main(["calibrate", "arena", str(tmp_path / "empty.png"), "--arena", str(arena),
+                 "-o", str(tmp_path / "table.yaml")]) == 0
+    text = capsys.readouterr().out
+    assert "residual per corner marker" in text and "camera at x" in text
+    assert (tmp_path / "table.yaml").exists()
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    truths = []
+    for k in range(4):
+        truth = scene.poses(0.1 * k)
+        truths.append(truth)
+        cv2.imwrite(str(frames / f"f{k:03d}.png"), scene.camera.render_scene(scene.arena, truth))
+    assert main(["track", str(frames), "--arena", str(arena), "--json", "--annotate",
+                 str(tmp_path / "ann")]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [x["frame"] for x in lines] == [0, 1, 2, 3]
+    assert lines[2]["t"] == pytest.approx(0.2)
+    for rec, truth in zip(lines, truths, strict=True):
+        assert set(rec["robots"]) == set(truth)
+        for name, p in rec["robots"].items():
+            assert math.hypot(p["x"] - truth[name]["x_m"], p["y"] - truth[name]["y_m"]) < 0.003
+            assert p["stale"] is False
+    assert len(list((tmp_path / "ann").glob("*.png"))) == 4
+
+    assert main(["track", str(frames), "--arena", str(arena)]) == 0  # live table
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split()[:2] == ["t_s", "frame"] and len(table) == 5
+
+
+def test_bad_arena_is_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    arena = write_arena(tmp_path)
+    arena.write_text(arena.read_text().replace("DICT_4X4_50", "DICT_4X4_5O"))
+    assert main(["track", str(tmp_path), "--arena", str(arena)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "arena.yaml:1: dictionary:" in err
