@@ -23,9 +23,11 @@ class Node:
     """A YAML value with where it came from."""
 
     def __init__(self, value: Any, *, file: str, line: int, path: str,
-                 children: dict[Any, Node] | list[Node] | None = None) -> None:
+                 children: dict[Any, Node] | list[Node] | None = None,
+                 key_lines: dict[Any, int] | None = None) -> None:
         self.value, self.file, self.line, self.path = value, file, line, path
         self._children = children
+        self._key_lines = key_lines or {}  # where each key of a mapping was written
 
     # errors ------------------------------------------------------------------------------
     def error(self, message: str, field: str | None = None) -> ConfigError:
@@ -91,7 +93,8 @@ class Node:
             if key not in allowed_set:
                 hint = _nearest(str(key), allowed_set)
                 msg = "unknown key" + (f" (did you mean '{hint}'?)" if hint else "")
-                raise child.error(msg, field=self._child_path(key))
+                raise ConfigError(msg, file=self.file, line=self._key_lines.get(key, child.line),
+                                  field=self._child_path(key))
         for key in required:
             if key not in children:
                 raise self.error("missing required field", field=self._child_path(key))
@@ -201,6 +204,7 @@ def _build(node: yaml.Node, loader: _Loader, file: str, path: str) -> Node:
     if isinstance(node, yaml.MappingNode):
         loader.flatten_mapping(node)
         children: dict[Any, Node] = {}
+        key_lines: dict[Any, int] = {}
         for key_node, value_node in node.value:
             key = loader.construct_object(key_node, deep=True)
             if not isinstance(key, str | int | float):
@@ -211,8 +215,9 @@ def _build(node: yaml.Node, loader: _Loader, file: str, path: str) -> Node:
                                   field=f"{path}.{key}" if path else str(key))
             child_path = f"{path}.{key}" if path else str(key)
             children[key] = _build(value_node, loader, file, child_path)
+            key_lines[key] = key_node.start_mark.line + 1
         return Node({k: c.value for k, c in children.items()}, file=file, line=line, path=path,
-                    children=children)
+                    children=children, key_lines=key_lines)
     if isinstance(node, yaml.SequenceNode):
         items = [_build(n, loader, file, f"{path}[{i}]") for i, n in enumerate(node.value)]
         return Node([c.value for c in items], file=file, line=line, path=path, children=items)

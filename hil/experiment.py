@@ -61,10 +61,12 @@ def _merge(base: Node, over: Node) -> Node:
     if not (base.is_map() and over.is_map()):
         return over
     children: dict[Any, Node] = dict(base.items())
+    key_lines = dict(base._key_lines)
     for key, child in over.items():
         children[key] = _merge(children[key], child) if key in children else child
+        key_lines[key] = over._key_lines.get(key, child.line)
     return Node({k: c.value for k, c in children.items()}, file=over.file, line=over.line,
-                path=over.path, children=children)
+                path=over.path, children=children, key_lines=key_lines)
 
 
 def _load_with_extends(path: Path, seen: tuple[Path, ...] = ()) -> Node:

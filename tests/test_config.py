@@ -49,3 +49,10 @@ def test_syntax_and_duplicate_keys():
 def test_no_python_objects():
     with pytest.raises(ConfigError):
         load_text("a: !!python/object:os.system {}\n", "h.yaml")
+
+
+def test_unknown_key_of_a_block_mapping_is_reported_at_the_key():
+    doc = load_text("controllers:\n  PID:\n    k_1_s: 3\n", "c.yaml")
+    with pytest.raises(ConfigError) as info:
+        doc["controllers"].check_keys({"CA"})
+    assert str(info.value) == "c.yaml:2: controllers.PID: unknown key"

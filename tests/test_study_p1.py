@@ -120,9 +120,8 @@ def test_wrong_type(tmp_path):
 
 def test_unknown_controller(tmp_path):
     p, text = variant(tmp_path, "  CA:\n    k_1_s: 1.0\n", "  PID:\n    k_1_s: 1.0\n")
-    # hil.config reports an unknown key at its value's line (here the line after "PID:")
-    expect_error(p, line_of(text, "k_1_s", start_after="  PID:"), "controllers.PID",
-                 "unknown key")
+    # an unknown key is reported at the line where the key itself is written
+    expect_error(p, line_of(text, "  PID:"), "controllers.PID", "unknown key")
 
 
 def test_graph_without_spanning_tree(tmp_path):
