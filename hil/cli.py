@@ -12,12 +12,25 @@ from hil.errors import HilError
 _PLUGINS = ("hil.cli_run", "hil.cli_epuck", "hil.cli_vision", "hil.cli_scara")
 
 
+_EPILOG = """\
+getting started:
+  hil run experiments/p1_formation.yaml                 P1 on the simulated backend
+  hil report results/p1_formation                       redo the table and plots
+  hil fake epuck --count 4 --pty                        fake e-pucks for any client
+  hil probe /dev/rfcomm0                                is a real e-puck answering?
+  hil run experiments/p1_formation.yaml --backend hardware --lab my_lab.yaml
+
+Every command has its own --help. Results go to results/<experiment>/ unless --out is given.
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hil",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Run published multi-robot control experiments on real robots or on "
-                    "protocol-exact fakes, and compare the results with the papers'.",
-        epilog="Start with: hil run experiments/p1_formation.yaml --backend sim --out results/p1",
+                    "protocol-exact fakes,\nand compare the results with the papers'.",
+        epilog=_EPILOG,
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in _PLUGINS:
