@@ -65,7 +65,7 @@ def test_accuracy_640x480_reported() -> None:
     # 5 cm markers are ~17-25 px here (3-4 px per module): reported, with looser bounds
     assert r["pos_mm"] <= 1.0
     assert r["head_deg"] <= 1.0
-    assert r["found"] >= 0.85
+    assert r["found"] >= 0.95
     assert r["swaps"] == 0
 
 
