@@ -161,8 +161,8 @@ def load_experiment(path: str | Path) -> Experiment:
     pose_node = doc.get("pose_source", {"kind": "truth"})
     assert pose_node is not None
     if not pose_node.is_map():
-        raise pose_node.error("expected a mapping with 'kind: truth|camera|device'")
-    pose_node["kind"].as_str(("truth", "camera", "device"))
+        raise pose_node.error("expected a mapping with 'kind: truth|camera|device|odometry'")
+    pose_node["kind"].as_str(("truth", "camera", "device", "odometry"))
 
     desc = doc.get("description")
     study.configure(doc, robots)

@@ -260,7 +260,7 @@ class Runner:
                 stack.callback(devices[name].close)
             pose = make_pose_source(exp.pose_source, backend=opts.backend, world=world,
                                     devices=devices, robots=exp.robots, lab=self.lab,
-                                    base_dir=exp.path.parent)
+                                    base_dir=exp.path.parent, study=exp.study)
             pose.open()
             stack.callback(pose.close)
             try:

@@ -32,7 +32,7 @@ CASES = [
     ("duration shorter than a period", lambda s: s.replace("duration_s: 2.0", "duration_s: 0.01"),
      r":4: duration_s: shorter than one period"),
     ("unknown pose source", lambda s: s + "pose_source: {kind: sonar}\n",
-     r":10: pose_source.kind: 'sonar' is not one of camera, device, truth"),
+     r":10: pose_source.kind: 'sonar' is not one of camera, device, odometry, truth"),
     ("study field of the wrong type", lambda s: s.replace("gain: 20", "gain: [1]"),
      r":9: follow.gain: expected a number, got a list"),
     ("negative seed", lambda s: s.replace("seed: 3", "seed: -3"), r":5: seed: must be >= 0"),

@@ -125,6 +125,13 @@ class Study(ABC):
     def agents(self, run: RunSpec) -> list[AgentLogic]:
         """Fresh agents (fresh adaptive state) for ``run``."""
 
+    def initial_pose(self, robot: str) -> tuple[float, float, float]:
+        """Where ``robot``'s centre starts [m, m, rad; table frame] (dead reckoning starts here).
+
+        Default: ``initial: {x_m, y_m, theta_rad}`` of the experiment file.
+        """
+        raise NotImplementedError(f"study {self.name} gives no initial pose for {robot}")
+
     def state_from_reading(self, robot: str, reading: Mapping[str, float],
                            previous: Mapping[str, float] | None, dt_s: float) -> dict[str, float]:
         """The state published for ``robot``; default adds backward-difference velocities."""

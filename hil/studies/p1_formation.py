@@ -452,6 +452,13 @@ class P1Formation(Study):
             world.add(name, plant)
         return world
 
+    def initial_pose(self, robot: str) -> tuple[float, float, float]:
+        """The centre pose behind the experiment file's initial head point."""
+        spec = self.robots[robot]
+        plant = DiffDrive.from_head_point(self.geometry[robot], spec.initial["x_m"],
+                                          spec.initial["y_m"], spec.initial.get("theta_rad", 0.0))
+        return plant.x_m, plant.y_m, plant.theta_rad
+
     # agents ------------------------------------------------------------------------------
     def agents(self, run: RunSpec) -> list[AgentLogic]:
         topo = self.topology
