@@ -64,8 +64,12 @@ class OdometryPoseSource(PoseSource):
             dr = (wheels[1] - last[1]) * dev.wheel_radius_m
             x, y, th = self.pose[name]
             ds, dth = 0.5 * (dl + dr), 0.5 * (dr - dl) / dev.half_axle_m
-            x += ds * math.cos(th + 0.5 * dth)  # midpoint rule over the arc
-            y += ds * math.sin(th + 0.5 * dth)
+            if abs(dth) < 1e-12:
+                x, y = x + ds * math.cos(th), y + ds * math.sin(th)
+            else:  # exact arc for wheel speeds constant over the period
+                radius = ds / dth
+                x += radius * (math.sin(th + dth) - math.sin(th))
+                y -= radius * (math.cos(th + dth) - math.cos(th))
             th = math.atan2(math.sin(th + dth), math.cos(th + dth))
             self.pose[name] = [x, y, th]
             out[name] = {"x_m": x, "y_m": y, "theta_rad": th, "stale": 0.0, **d}
