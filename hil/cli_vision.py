@@ -34,6 +34,8 @@ def register(subparsers: Any) -> None:
     intr.add_argument("--every", type=int, default=10, help="use every N-th frame of a video")
     intr.add_argument("--rational", action="store_true", help="8-term distortion model")
     intr.add_argument("--name", default="camera", help="camera_name in the file")
+    intr.add_argument("--strict", action="store_true",
+                      help="exit with status 1 (file still written) when coverage is poor")
     intr.add_argument("-o", "--output", required=True, help="camera file to write (YAML)")
     intr.set_defaults(func=_cmd_intrinsics)
 
@@ -117,7 +119,7 @@ def _cmd_intrinsics(args: argparse.Namespace) -> int:
     print(result.report())
     result.camera.save(args.output)
     print(f"wrote {args.output}")
-    return 0
+    return 1 if args.strict and result.poor else 0
 
 
 # arena ------------------------------------------------------------------------------------

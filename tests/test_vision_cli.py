@@ -106,3 +106,23 @@ def test_bad_arena_is_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert main(["track", str(tmp_path), "--arena", str(arena)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "arena.yaml:1: dictionary:" in err
+
+
+def test_calibrate_intrinsics_from_video_prints_advice(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    truth = reference_camera(640, 360)
+    board = charuco_board((7, 5), 0.03, 0.022, "DICT_5X5_100")
+    video = tmp_path / "views.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 5.0, (640, 360))
+    if not writer.isOpened():
+        pytest.skip("no MJPG writer in this OpenCV build")
+    for img in charuco_views(truth, board, 5, seed=8, poor=True):
+        writer.write(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))
+    writer.release()
+    out = tmp_path / "camera.yaml"
+    assert main(["calibrate", "intrinsics", str(video), "--every", "1", "--strict",
+                 "-o", str(out)]) == 1
+    text = capsys.readouterr().out
+    assert "views.avi#4" in text
+    assert "advice (coverage is poor):" in text and "tilt the board" in text
+    assert out.exists()
