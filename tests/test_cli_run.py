@@ -10,7 +10,7 @@ import time
 
 from hil.cli import main
 from hil.experiment import load_experiment
-from hil.runner import RunOptions, Runner
+from hil.runner import Runner, RunOptions
 
 LAUNCH = ("from hil.studies import register_study; "
           "register_study('follow_fixture', 'tests.study_fixture:FollowStudy'); "

@@ -1,4 +1,4 @@
-"""Clocks: lockstep time jumps to deadlines; wall time keeps absolute deadlines and counts misses."""
+"""Clocks: lockstep time jumps to deadlines; wall time keeps absolute deadlines, counts misses."""
 
 import time
 

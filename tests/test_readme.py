@@ -1,4 +1,4 @@
-"""The README's two commands: CI runs exactly the test command; the main command names real files."""
+"""The README's two commands: CI runs the test command verbatim; the main one names real files."""
 
 import re
 from pathlib import Path

@@ -9,7 +9,7 @@ from mcap.reader import make_reader
 
 from drivers.factory import register_scheme
 from hil.experiment import load_experiment
-from hil.runner import RunOptions, Runner
+from hil.runner import Runner, RunOptions
 from tests import spy_device
 from tests.study_fixture import RECEIVED
 
