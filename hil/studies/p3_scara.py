@@ -173,8 +173,8 @@ class P3Scara(Study):
             ffn = doc["feedforward"]
             ffn.check_keys({"path"}, required={"path"})
             path = Path(ffn["path"].as_str())
-            if not path.is_absolute():
-                path = Path(doc.file).parent / path
+            if not path.is_absolute():  # relative to the file that names it (extends-safe)
+                path = Path(ffn["path"].file).parent / path
             self.ff_path = path
             if not path.is_file():
                 raise ffn["path"].error(f"no feed-forward file '{path}': make one with "
