@@ -1,4 +1,4 @@
-"""CiA 402 over canopen: start-up and state-machine frame transcripts captured on the virtual bus."""
+"""CiA 402 over canopen: start-up and state-machine frame transcripts from the virtual bus."""
 
 from __future__ import annotations
 
