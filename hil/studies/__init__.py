@@ -11,7 +11,9 @@ from hil.studies.base import Study
 
 _REGISTRY: dict[str, str] = {
     "p1_formation": "hil.studies.p1_formation:P1Formation",
+    "p2_consensus": "hil.studies.p2_consensus:P2Consensus",
     "p3_scara": "hil.studies.p3_scara:P3Scara",
+    "p5_containment": "hil.studies.p5_containment:P5Containment",
 }
 
 
