@@ -7,10 +7,11 @@ Device strings:
                                                  (``drivers.scara_drive_sim``) on a private virtual
                                                  bus, backed by the plant passed as ``plant=``
 Query: ``nodes`` (node id per joint, waist first), ``bitrate``, ``heartbeat_ms`` (producer time
-written to 0x1017, default 100), ``heartbeat_timeout_s`` (consumer: a node silent this long stops
-the arm, default 0.5), ``tpdo_timeout_s`` (wait for the TPDOs answering a SYNC, default 0.5),
-``fe_window_rad`` / ``fe_timeout_ms`` (drive following-error monitor 0x6065 / 0x6066, default
-0.5 rad / 100 ms), fake only: ``sync_timeout_s`` (drive-side SYNC watchdog, default 2.0, 0 = off).
+written to 0x1017, default 100), ``heartbeat_timeout_s`` (consumer: a node silent this long
+stops the arm; default 0.5 s, 1.0 s for the fake), ``tpdo_timeout_s`` (wait for the TPDOs
+answering a SYNC, default 0.5), ``fe_window_rad`` / ``fe_timeout_ms`` (drive following-error
+monitor 0x6065 / 0x6066, default 0.5 rad / 100 ms), fake only: ``sync_timeout_s`` (drive-side
+SYNC watchdog, default 2.0, 0 = off).
 
 Cycle (``exchange``): RPDO1 per node (controlword 0x6040, target torque 0x6071, position demand
 0x607A) → SYNC → each drive latches its RPDO, applies the torque and answers TPDO1 (statusword
@@ -508,13 +509,16 @@ class CanopenScara(ScaraArm):
         if len(nodes) != 2 or len(set(nodes)) != 2 or not all(1 <= n <= 127 for n in nodes):
             raise ValueError(f"device string {url.raw!r}: nodes must be two distinct CANopen "
                              "node ids 1..127 (waist, elbow)")
+        fake = url.scheme == "scara+fake"
         kw: dict[str, Any] = dict(
             heartbeat_ms=int(url.q_float("heartbeat_ms", 100)),
-            heartbeat_timeout_s=url.q_float("heartbeat_timeout_s", 0.5),
+            # the fake's heartbeat runs on a wall-clock thread beside a lockstep loop on a shared
+            # CI machine: a wider default keeps a busy host from looking like a dead drive
+            heartbeat_timeout_s=url.q_float("heartbeat_timeout_s", 1.0 if fake else 0.5),
             tpdo_timeout_s=url.q_float("tpdo_timeout_s", 0.5),
             fe_window_rad=url.q_float("fe_window_rad", 0.5),
             fe_timeout_ms=int(url.q_float("fe_timeout_ms", 100)))
-        if url.scheme == "scara+fake":
+        if fake:
             from drivers.scara_drive_sim import DriveRack
             from sim_backends.scara import ScaraPlant
 
