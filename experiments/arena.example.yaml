@@ -8,18 +8,18 @@ dictionary: DICT_4X4_50
 corner_markers:
   size_m: 0.08
   positions:            # id: [x_m, y_m] of each marker's centre
-    0: [-0.60, 0.05]
-    1: [1.25, 0.05]
-    2: [1.25, 1.45]
-    3: [-0.60, 1.45]
+    40: [-0.60, 0.05]
+    41: [1.25, 0.05]
+    42: [1.25, 1.45]
+    43: [-0.60, 1.45]
 robot_markers:
   size_m: 0.05          # side of the black square (not the white quiet zone)
   height_m: 0.05        # marker surface above the table
-robots:                 # robot name: marker id (or {id:, size_m:, height_m:})
-  F1: 10
-  F2: 11
-  F3: 12
-  L: 13
+robots:                 # robot name: marker id (or {id:, size_m:, height_m:}); the ids of
+  F1: 1                 # experiments/lab.example.yaml (robots.<name>.marker_id, which win on
+  F2: 2                 # hardware)
+  F3: 3
+  L: 4
 camera: camera.example.yaml   # intrinsics (ROS camera_info); `hil calibrate intrinsics`
 # table_frame: table.yaml     # fixed camera: `hil calibrate arena IMAGE --arena ...` writes it;
 #                             # without it the frame is solved from the corner markers each frame

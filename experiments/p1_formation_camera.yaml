@@ -9,7 +9,7 @@ description: >
   camera (rendered on the sim backend).
 pose_source:
   kind: camera
-  arena: arena.example.yaml      # markers: F1 10, F2 11, F3 12, L 13 (DICT_4X4_50, 5 cm, 5 cm high)
+  arena: arena.example.yaml      # markers F1 1, F2 2, F3 3, L 4 (DICT_4X4_50, 5 cm, 5 cm high)
   camera: camera.example.yaml    # 1280x720, 78 deg lens, mild barrel distortion
   resolution: [1280, 720]
   synthetic:                     # sim backend only: where the rendered camera hangs

@@ -60,7 +60,8 @@ def test_camera_pose_source_follows_the_plants() -> None:
 
 
 @pytest.mark.parametrize(("edit", "message"), [
-    ("arena: arena.example.yaml", "markers: {F1: 10}\n  arena: nope.yaml"),
+    ("arena: arena.example.yaml", "markers: {F1: 9}\n  arena: nope.yaml"),
+    ("arena: arena.example.yaml", "markers: {F1: 40}\n  arena: arena.example.yaml"),
     ("resolution: [1280, 720]", "resolution: [960]"),
     ("look_at_m: [0.33, 0.75, 0.0]", "look_at_m: [5.0, 5.0, 0.0]"),
 ])
@@ -83,3 +84,48 @@ def test_unknown_robot_and_hardware_without_device() -> None:
     with pytest.raises(ConfigError, match="no camera device"):
         make_pose_source(spec, backend="hardware", world=None, robots={"F1": None}, lab=None,
                          base_dir=EXPERIMENTS)
+
+
+def test_hardware_path_uses_the_lab_file(tmp_path: Path) -> None:
+    """The lab's arena, camera file, marker ids and camera device (a video file standing in
+    for the webcam) are used on hardware."""
+    import cv2
+
+    from vision.arena import load_arena
+    from vision.camera_model import load_camera
+    from vision.in_loop import CapturePoseSource
+    from vision.synthetic import SyntheticCamera
+
+    arena = load_arena(EXPERIMENTS / "arena.example.yaml").with_robots(
+        {"F1": 7, "F2": 2, "F3": 3, "L": 4})
+    model = load_camera(EXPERIMENTS / "camera.example.yaml")
+    cam = SyntheticCamera.looking_at(model, [0.33, 0.35, 1.75], [0.33, 0.75, 0.0])
+    w = world()
+    video = tmp_path / "webcam.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter.fourcc(*"MJPG"), 10.0, model.size)
+    if not writer.isOpened():
+        pytest.skip("no MJPG writer in this OpenCV build")
+    for _ in range(3):
+        writer.write(cv2.cvtColor(cam.render_world(arena, w), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    lab = tmp_path / "lab.yaml"
+    lab.write_text(f"robots:\n  F1: {{device: 'epuck+fake://', marker_id: 7}}\n"
+                   f"camera: {EXPERIMENTS / 'camera.example.yaml'}\n"
+                   f"arena: {EXPERIMENTS / 'arena.example.yaml'}\ncamera_device: {video}\n")
+    spec = load_text(SPEC, str(EXPERIMENTS / "x.yaml"))["pose_source"]
+    source = make_pose_source(spec, backend="hardware", world=None,
+                              robots=dict.fromkeys(w.plants), lab=load_text(lab.read_text(),
+                                                                            str(lab)),
+                              base_dir=EXPERIMENTS)
+    assert isinstance(source, CapturePoseSource)
+    with source:
+        reading = source.read(0.0)
+    assert set(reading) == {"F1", "F2", "F3", "L"}  # F1 found under the lab's id 7
+    truth = w.plants["F1"].truth()
+    assert math.hypot(reading["F1"]["x_m"] - truth["x_m"], reading["F1"]["y_m"] - truth["y_m"]) \
+        < 0.005
+
+    lab.write_text(lab.read_text().replace("marker_id: 7", "marker_id: 41"))
+    with pytest.raises(ConfigError, match="is a corner marker"):
+        make_pose_source(spec, backend="hardware", world=None, robots=dict.fromkeys(w.plants),
+                         lab=load_text(lab.read_text(), str(lab)), base_dir=EXPERIMENTS)

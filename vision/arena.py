@@ -70,11 +70,24 @@ class Arena:
         return {r.marker_id: r for r in self.robots.values()}
 
     def with_robots(self, robots: dict[str, int]) -> Arena:
-        """A copy with another robot → id map (default size and height of the first robot)."""
+        """A copy with another robot → id map (default size and height of the first robot).
+
+        Raises ValueError when an id is a corner marker's or used twice.
+        """
+        used: dict[int, str] = {}
+        for name, mid in robots.items():
+            if mid in self.corners:
+                raise ValueError(f"marker id {mid} of robot '{name}' is a corner marker of "
+                                 f"{self.source}")
+            if mid in used:
+                raise ValueError(f"marker id {mid} is given to both '{used[mid]}' and '{name}'")
+            used[mid] = name
         ref = next(iter(self.robots.values()), None)
         size = ref.size_m if ref else 0.05
         height = ref.height_m if ref else 0.0
-        new = {n: RobotMarker(n, i, size, height) for n, i in robots.items()}
+        new = {n: RobotMarker(n, i, self.robots[n].size_m if n in self.robots else size,
+                              self.robots[n].height_m if n in self.robots else height)
+               for n, i in robots.items()}
         return Arena(self.dictionary, self.corner_size_m, dict(self.corners), new,
                      self.camera_path, self.table_frame_path, self.tracker, self.source)
 

@@ -18,7 +18,11 @@ Experiment keys (paths relative to the experiment file)::
         gradient: 0.1                  # lighting gradient across the image
         vignette: 0.1
         supersample: 2
-      device: 0                        # hardware: capture device (default: lab file camera.device)
+      device: 0                        # hardware: capture device (default: the lab file's)
+
+On hardware the lab file's ``arena`` and ``camera`` (paths, relative to the lab file),
+``robots.<name>.marker_id`` and ``camera_device`` (index or /dev/videoN) take precedence: they
+describe the real table. ``camera`` may also be a map ``{file:, device:, resolution:}``.
 
 On the sim backend the world's plants (their ``truth()``) are rendered and the tracker's
 output, not the truth, is the reading. A robot the tracker has never seen is left out.
@@ -123,21 +127,44 @@ def make_pose_source(spec: Node, *, backend: str, world: Any, robots: Mapping[st
                      lab: Node | None, base_dir: Path) -> PoseSource:
     """The camera pose source of an experiment (see the module docstring for the keys)."""
     spec.check_keys(SPEC_KEYS, required={"kind", "arena"})
-    arena = load_arena(_path(spec["arena"], base_dir))
+    hardware = backend != "sim"
+    lab_map = lab if lab is not None and lab.is_map() else None
+    lab_dir = Path(lab_map.file).parent if lab_map is not None else base_dir
+    lab_cam = lab_map.get("camera") if lab_map is not None else None
+    # on hardware the lab's own arena, camera file and marker ids describe the real table
+    arena_node = spec["arena"]
+    if hardware and lab_map is not None and "arena" in lab_map:
+        arena = load_arena(_path(lab_map["arena"], lab_dir))
+    else:
+        arena = load_arena(_path(arena_node, base_dir))
+    ids: dict[str, int] = {}
     if "markers" in spec:
-        ids: dict[str, int] = {}
         for name, node in spec["markers"].items():
             ids[str(name)] = node.as_int(min=0)
-        arena = arena.with_robots(ids)
+    if hardware and lab_map is not None and "robots" in lab_map and lab_map["robots"].is_map():
+        for name, rnode in lab_map["robots"].items():
+            if rnode.is_map() and "marker_id" in rnode:
+                ids[str(name)] = rnode["marker_id"].as_int(min=0)
+    if ids:
+        try:
+            arena = arena.with_robots({**{n: r.marker_id for n, r in arena.robots.items()},
+                                       **ids})
+        except ValueError as exc:
+            where = spec["markers"] if "markers" in spec else arena_node
+            raise where.error(str(exc)) from None
     missing = [r for r in robots if r not in arena.robots]
     if missing:
-        raise spec["arena"].error(f"no marker for robot(s) {', '.join(missing)} in "
-                                  f"{arena.source} (add them to its robots, or give "
-                                  "pose_source.markers)")
+        raise arena_node.error(f"no marker for robot(s) {', '.join(missing)} in "
+                               f"{arena.source} (add them to its robots, or give "
+                               "pose_source.markers)")
     camera: CameraModel | None = None
-    if "camera" in spec:
+    if hardware and lab_cam is not None and lab_cam.value is not None:
+        file_node = lab_cam.get("file") if lab_cam.is_map() else lab_cam
+        if file_node is not None:
+            camera = load_camera(_path(file_node, lab_dir))
+    if camera is None and "camera" in spec:
         camera = load_camera(_path(spec["camera"], base_dir))
-    elif arena.camera_path is not None:
+    elif camera is None and arena.camera_path is not None:
         camera = load_camera(arena.camera_path)
     size: tuple[int, int] | None = None
     if "resolution" in spec:
@@ -186,11 +213,12 @@ def make_pose_source(spec: Node, *, backend: str, world: Any, robots: Mapping[st
     from vision.sources import CaptureSource
 
     dev_node = spec.get("device")
-    lab_cam = lab.get("camera") if lab is not None and lab.is_map() else None
-    if dev_node is None and lab_cam is not None:
-        dev_node = lab_cam["device"] if lab_cam.is_map() else lab_cam
+    if dev_node is None and lab_map is not None:
+        dev_node = lab_map.get("camera_device")
+        if dev_node is None and lab_cam is not None and lab_cam.is_map():
+            dev_node = lab_cam.get("device")
     if dev_node is None:
-        raise spec.error("no camera device: give pose_source.device or camera.device in the "
+        raise spec.error("no camera device: give pose_source.device, or camera_device in the "
                          "lab file", field=f"{spec.path}.device")
     device: int | str = dev_node.value if isinstance(dev_node.value, int) \
         else dev_node.as_str()
