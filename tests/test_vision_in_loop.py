@@ -110,8 +110,8 @@ def test_hardware_path_uses_the_lab_file(tmp_path: Path) -> None:
     writer.release()
     lab = tmp_path / "lab.yaml"
     lab.write_text(f"robots:\n  F1: {{device: 'epuck+fake://', marker_id: 7}}\n"
-                   f"camera: {EXPERIMENTS / 'camera.example.yaml'}\n"
-                   f"arena: {EXPERIMENTS / 'arena.example.yaml'}\ncamera_device: {video}\n")
+                   f"camera: {{file: {EXPERIMENTS / 'camera.example.yaml'}, device: {video}}}\n"
+                   f"arena: {EXPERIMENTS / 'arena.example.yaml'}\n")
     spec = load_text(SPEC, str(EXPERIMENTS / "x.yaml"))["pose_source"]
     source = make_pose_source(spec, backend="hardware", world=None,
                               robots=dict.fromkeys(w.plants), lab=load_text(lab.read_text(),
