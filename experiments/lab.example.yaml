@@ -35,6 +35,9 @@ robots:
     device: "epuck:///dev/rfcomm3?model=epuck2"
     marker_id: 4
 
-# Optional: camera calibration and arena (table frame) files of this lab.
-camera: calibration/camera.yaml
+# Optional: this lab's camera and table (used by `pose_source: {kind: camera}`; paths are
+# relative to this file). camera: a calibration file (hil calibrate intrinsics), or a map with
+# the capture device (index or /dev/videoN) and resolution. arena: the table frame
+# (hil calibrate arena).
+camera: {file: calibration/camera.yaml, device: 0, resolution: [1280, 720]}
 arena: calibration/arena.yaml

@@ -21,8 +21,9 @@ Experiment keys (paths relative to the experiment file)::
       device: 0                        # hardware: capture device (default: the lab file's)
 
 On hardware the lab file's ``arena`` and ``camera`` (paths, relative to the lab file),
-``robots.<name>.marker_id`` and ``camera_device`` (index or /dev/videoN) take precedence: they
-describe the real table. ``camera`` may also be a map ``{file:, device:, resolution:}``.
+``robots.<name>.marker_id`` and the camera device take precedence: they describe the real
+table. ``camera`` is a file path or a map ``{file:, device:, resolution:}`` (device: an index or
+/dev/videoN).
 
 On the sim backend the world's plants (their ``truth()``) are rendered and the tracker's
 output, not the truth, is the reading. A robot the tracker has never seen is left out.
@@ -213,13 +214,11 @@ def make_pose_source(spec: Node, *, backend: str, world: Any, robots: Mapping[st
     from vision.sources import CaptureSource
 
     dev_node = spec.get("device")
-    if dev_node is None and lab_map is not None:
-        dev_node = lab_map.get("camera_device")
-        if dev_node is None and lab_cam is not None and lab_cam.is_map():
-            dev_node = lab_cam.get("device")
+    if dev_node is None and lab_cam is not None and lab_cam.is_map():
+        dev_node = lab_cam.get("device")
     if dev_node is None:
-        raise spec.error("no camera device: give pose_source.device, or camera_device in the "
-                         "lab file", field=f"{spec.path}.device")
+        raise spec.error("no camera device: give pose_source.device, or camera: {device: ...} "
+                         "in the lab file", field=f"{spec.path}.device")
     device: int | str = dev_node.value if isinstance(dev_node.value, int) \
         else dev_node.as_str()
     if size is None and lab_cam is not None and lab_cam.is_map() and "resolution" in lab_cam:
