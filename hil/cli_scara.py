@@ -33,6 +33,8 @@ def register(sub: Any) -> None:
                    help="leave out the first seconds (initial-error transient; default 2)")
     p.add_argument("--hidden", type=int, default=10, help="hidden neurons (paper: 10)")
     p.add_argument("--seed", type=int, default=0, help="initial-weight seed (default 0)")
+    p.add_argument("--max-nfev", type=int, default=2000,
+                   help="Levenberg-Marquardt evaluation budget (default 2000)")
     p.set_defaults(func=_train)
 
 
@@ -100,7 +102,7 @@ def _train(args: argparse.Namespace) -> int:
     if len(x) < 50:
         raise HilError(f"{folder}: only {len(x)} usable samples after {args.skip_s:g} s")
     try:
-        net = train(x, y, hidden=args.hidden, seed=args.seed)
+        net = train(x, y, hidden=args.hidden, seed=args.seed, max_nfev=args.max_nfev)
     except ValueError as exc:
         raise HilError(f"{folder}: {exc}") from None
     args.output.parent.mkdir(parents=True, exist_ok=True)
