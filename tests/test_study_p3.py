@@ -171,3 +171,13 @@ def test_hil_run_through_the_runner_short(tmp_path: Path):
                for r in summary["runs"])
     stats = json.loads((out / "paper-ANFC" / "link_stats.json").read_text())
     assert stats["arm"]["sync_cycles"] >= 400 and stats["arm"]["tpdo_timeouts"] == 0
+
+
+def test_agent_without_a_delivered_state_commands_no_torque_then_holds_the_last():
+    study = _study()
+    agent = study.agents(study.runs()[0])[0]
+    assert agent.command(0.0, {}, {}) == {"tau1_nm": 0.0, "tau2_nm": 0.0}
+    s = {"q1_rad": 0.1, "q2_rad": -0.1, "dq1_rad_s": 0.0, "dq2_rad_s": 0.0}
+    first = agent.command(0.005, {"arm": s}, {})
+    late = agent.command(0.005, {}, {})       # wall clock: this tick's state came late
+    assert late["tau1_nm"] == first["tau1_nm"] != 0.0

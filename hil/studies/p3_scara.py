@@ -57,10 +57,14 @@ class ScaraAgent(AgentLogic):
         self.ctrl, self.ref, self.ff = ctrl, ref, ff
         self.anfc = anfc_init(ctrl.flc) if ctrl.kind == "anfc" and ctrl.flc else None
         self.t_prev: float | None = None
+        self.last_state: State | None = None
 
     def command(self, t_s: float, states: Mapping[str, State],
                 aux: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
-        s = states[self.robot]
+        s = states.get(self.robot, self.last_state)
+        if s is None:  # wall-clock run: the first state has not arrived yet — no torque
+            return {"tau1_nm": 0.0, "tau2_nm": 0.0}
+        self.last_state = s  # a late state (wall clock) is replaced by the last one delivered
         q = np.array([s["q1_rad"], s["q2_rad"]])
         dq = np.array([s["dq1_rad_s"], s["dq2_rad_s"]])
         qd, dqd, _ = self.ref.at(t_s)
