@@ -29,7 +29,6 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -116,7 +115,8 @@ class P5Containment(Study):
         self.robots = dict(robots)
         self.period_s = doc["period_s"].as_float(positive=True)
         rnode = doc["robots"]
-        leaders, followers = [], []
+        leaders: list[str] = []
+        followers: list[str] = []
         for name, spec in robots.items():
             node = rnode[name]
             if spec.role not in ("leader", "follower"):
@@ -269,9 +269,12 @@ class P5Containment(Study):
             if th[0] <= 0 or th[1] <= 0:
                 raise t.error("θ1 and θ2 (inertia terms) must be > 0")
             dyn = replace(dyn, theta=(th[0], th[1], th[2], th[3], th[4], th[5]))
-        for key in ("k_u", "k_w", "eps", "max_u_m_s", "max_w_rad_s"):
-            if key in n:
-                dyn = replace(dyn, **{key: _pos(n, key)})
+        vals: dict[str, float] = {k: _pos(n, k) for k in ("k_u", "k_w", "eps", "max_u_m_s",
+                                                          "max_w_rad_s") if k in n}
+        dyn = replace(dyn, k_u=vals.get("k_u", dyn.k_u), k_w=vals.get("k_w", dyn.k_w),
+                      eps=vals.get("eps", dyn.eps),
+                      max_u_m_s=vals.get("max_u_m_s", dyn.max_u_m_s),
+                      max_w_rad_s=vals.get("max_w_rad_s", dyn.max_w_rad_s))
         if "max_joint_rate_rad_s" in n:
             self.max_joint_rate_rad_s = _pos(n, "max_joint_rate_rad_s")
         self.dyn = dyn
