@@ -89,3 +89,19 @@ def test_report_regenerates_from_the_recording(p1_runs, tmp_path):
     assert [r["metrics"] for r in after["runs"]] == [r["metrics"] for r in before["runs"]]
     assert after["checks"] == before["checks"]
     assert list(copy.glob("*.png"))
+
+
+def test_camera_in_the_loop_passes_the_same_checks(p1_runs, tmp_path):
+    """Poses from the real tracker on rendered frames feed the bus (issue 4)."""
+    base, _ = p1_runs
+    camera_file = ROOT / "experiments" / "p1_formation_camera.yaml"
+    out = tmp_path / "cam"
+    assert main(["run", str(camera_file), "--out", str(out), "--no-progress", "--no-plots"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed"
+    assert all(c["passed"] for c in summary["checks"]), summary["checks"]
+    truth = json.loads((base / "a" / "summary.json").read_text())
+    for cam_run, truth_run in zip(summary["runs"], truth["runs"], strict=True):
+        # measured, not true, poses: close to the truth run's figures, not equal to them
+        assert cam_run["metrics"]["ITSE"] != truth_run["metrics"]["ITSE"]
+        assert cam_run["metrics"]["ITSE"] == pytest.approx(truth_run["metrics"]["ITSE"], rel=0.5)
