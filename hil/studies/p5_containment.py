@@ -194,6 +194,8 @@ class P5Containment(Study):
         edges = []
         for item in node["edges"]:
             a, b = self._parse_edge(item)
+            if b in self.leaders:
+                raise item.error(f"leaders only transmit: no edge into {b}")
             if "->" in item.as_str() and a not in self.leaders:
                 raise item.error(f"'{a}' is not a leader: follower links are undirected, "
                                  f"write '{a} - {b}'")
@@ -415,8 +417,10 @@ class P5Containment(Study):
             inside[k] = Delaunay(Lp[k, :, :2]).find_simplex(H[k, :, :2]) >= 0
         worst = err.max(axis=1)
         above = np.flatnonzero(worst >= self.metric.reach_tol_m)
+        # never settled: the run's end (the check then fails on ``reached``)
+        reached = above.size == 0 or above[-1] + 1 < len(t)
         reach = float(t[0]) if above.size == 0 else \
-            float(t[above[-1] + 1]) if above[-1] + 1 < len(t) else math.inf
+            float(t[above[-1] + 1]) if reached else float(t[-1])
         cen = np.linalg.norm(E.mean(axis=1), axis=1)
         tv_u = tv_w = tv_u_all = tv_w_all = 0.0
         max_u = max_w = 0.0
@@ -442,6 +446,7 @@ class P5Containment(Study):
             "steady_error_max_m": float(err[last].max()) if n_last else math.nan,
             "hull_fraction_last": float(inside[last].mean()) if n_last else math.nan,
             "reach_time_s": reach,
+            "reached": 1.0 if reached else 0.0,
             "centroid_error_final_m": float(cen[-1]),
             "centroid_error_steady_max_m": float(cen[last].max()) if n_last else math.nan,
             "tv_u_last_m_s_per_s": tv_u / span / nf,
@@ -466,7 +471,8 @@ class P5Containment(Study):
                 continue
             out.append(Check(
                 f"{name}: followers reach their places inside the hull quickly",
-                met["reach_time_s"] <= m.reach_time_s and met["hull_fraction_last"] >= 1.0,
+                met["reached"] > 0 and met["reach_time_s"] <= m.reach_time_s
+                and met["hull_fraction_last"] >= 1.0,
                 f"all within {m.reach_tol_m:g} m after {met['reach_time_s']:.1f} s "
                 f"(≤ {m.reach_time_s:g} s); inside the hull {100 * met['hull_fraction_last']:.1f}"
                 " % of the last part"))
