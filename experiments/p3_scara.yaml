@@ -46,10 +46,8 @@ controllers:
          gamma: [10, 5], lambda: [0.1, 0.1], k_min: [3, 1.5], k_max: [9, 4.5]}
 
 # The ANN feed-forward (4-10-2, tanh hidden, linear out), trained off-line. p3_ff.npz was made by
-# our own tool from a PD run of this file on the sim backend:
-#   a sibling p3_pd_only.yaml:  {extends: p3_scara.yaml,
-#                                controllers: {FLC: {enabled: false}, ANFC: {enabled: false}}}
-#   hil run p3_pd_only.yaml --backend sim --out /tmp/p3_pd
+# our own tool from a PD run of this file on the sim backend (p3_pd_only.yaml runs PD alone):
+#   hil run experiments/p3_pd_only.yaml --backend sim --out /tmp/p3_pd
 #   hil train-feedforward /tmp/p3_pd -o experiments/p3_ff.npz      (LM least squares, seed 0)
 # In the lab, retrain it from a PD (or open-loop) run of the real arm the same way.
 feedforward: {path: p3_ff.npz}
