@@ -76,3 +76,30 @@ def test_p1_on_served_fakes_through_a_lab_file(served_fakes, tmp_path):
     # after the run every robot was left stopped: ask each fake its speeds as any client would
     for url in served_fakes:
         assert _ask(url, b"E\r") == b"e,0,0\r\n"
+
+
+def test_interrupting_a_lab_run_leaves_every_robot_stopped(served_fakes, tmp_path):
+    lab = tmp_path / "lab.yaml"
+    lab.write_text("robots:\n" + "".join(
+        f"  {name}: {{device: '{url}'}}\n"
+        for name, url in zip(("F1", "F2", "F3", "L"), served_fakes, strict=True)))
+    exp = tmp_path / "p1_lab.yaml"
+    exp.write_text(f"extends: {ROOT / 'experiments' / 'p1_formation.yaml'}\n"
+                   "experiment: p1_lab\nduration_s: 60\npose_source: {kind: odometry}\n")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(exp), "--backend",
+                             "hardware", "--lab", str(lab), "--out", str(out), "--no-plots"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    commands = out / "C1-CA" / "commands.csv"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not commands.exists() or
+                                           commands.read_text().count("\n") < 20):
+        time.sleep(0.05)
+    # the robots are moving now: the leader drives at 0.1 m/s
+    assert _ask(served_fakes[3], b"E\r") != b"e,0,0\r\n"
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+    for url in served_fakes:
+        assert _ask(url, b"E\r") == b"e,0,0\r\n"

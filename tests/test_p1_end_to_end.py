@@ -75,6 +75,10 @@ def test_result_folder_has_tables_recording_and_plots(p1_runs):
             assert (run_dir / name).exists(), run_dir / name
         header = (run_dir / "states.csv").read_text().splitlines()[0].split(",")
         assert header[:3] == ["t", "robot", "tick"]
+        # the robots are fake e-pucks behind the wire protocol: their link statistics are kept
+        stats = json.loads((run_dir / "link_stats.json").read_text())
+        assert set(stats) == {"F1", "F2", "F3", "L"}
+        assert all(s["exchanges"] > 100 and s["timeouts"] == 0 for s in stats.values())
 
 
 def test_report_regenerates_from_the_recording(p1_runs, tmp_path):
