@@ -64,7 +64,7 @@ controllers:
   delayed_consensus:
     coupling: relative
     collision_avoidance: {enabled: true, L: 0.1, influence_m: 0.15, safety_distance_m: 0.1,
-                          position_estimate: extrapolated}
+                          position_estimate: extrapolated, fresh_samples_only: true}
 
 metrics:
   threshold_m: 0.01

@@ -89,13 +89,20 @@ cases:
 #   7.5 cm diameter, so "no collision" follows).
 #   position_estimate: extrapolated → p_j = p_j(t − τ) + age·v_j(t − τ) from the delivered
 #   position and velocity; delayed → the delivered p_j(t − τ) as is (a neighbour moving 0.5 m/s
-#   is then seen 0.5 m behind, and the repulsion pushes a robot into the real neighbour: in the
-#   4-robot full chain it causes a near-collision, 9 mm).
+#   is then seen 0.5 m behind, and the repulsion pushes a robot into the real neighbour).
+#   fresh_samples_only: true → a neighbour enters the repulsion only in a period that brought a
+#   new sample of it. Before the first delayed sample is due the bus holds the neighbour's first
+#   sample (constant initial history): that is where it STARTED. With false, in the 4-robot
+#   ring R1 runs through R2's stale start position in the first second, is kicked sideways
+#   and passes R3 at 0.058 m (open chain 0.082 m; the same with influence 0.12-0.18 m and
+#   either estimate) — closer than without any repulsion (0.170 / 0.196 m). Measured, not tuned:
+#   see the report.
+# Controllers: delayed_consensus; no_collision_avoidance (an ablation: the same without u_ca).
 controllers:
   delayed_consensus:
     coupling: relative
     collision_avoidance: {enabled: true, L: 0.1, influence_m: 0.15, safety_distance_m: 0.1,
-                          position_estimate: extrapolated}
+                          position_estimate: extrapolated, fresh_samples_only: true}
 
 # Consensus: max_i,axis |x_i1| (the offsets from the references) below threshold_m for good;
 # time_to_consensus_s is the first time after which it stays below. Velocity spread: the largest

@@ -85,6 +85,7 @@ class ControllerSpec:
     ca: RepulsionParams = RepulsionParams()
     safety_distance_m: float = 0.1
     position_estimate: str = "extrapolated"   # or "delayed"
+    fresh_only: bool = True
 
 
 def _array(node: Node, shape: tuple[int, ...]) -> np.ndarray:
@@ -320,7 +321,7 @@ class P2Consensus(Study):
             ca = item.get("collision_avoidance")
             if ca is not None:
                 ca.check_keys(("enabled", "L", "influence_m", "safety_distance_m",
-                               "position_estimate"))
+                               "position_estimate", "fresh_samples_only"))
                 enabled = ca["enabled"].as_bool() if "enabled" in ca else spec.ca_enabled
                 if name == "no_collision_avoidance" and enabled:
                     raise ca["enabled"].error("no_collision_avoidance runs without repulsion")
@@ -334,8 +335,10 @@ class P2Consensus(Study):
                         "before the safety distance is reached")
                 est = (ca["position_estimate"].as_str(("extrapolated", "delayed"))
                        if "position_estimate" in ca else "extrapolated")
+                fresh = (ca["fresh_samples_only"].as_bool()
+                         if "fresh_samples_only" in ca else True)
                 spec = ControllerSpec(str(name), coupling, enabled, RepulsionParams(L, infl),
-                                      ds, est)
+                                      ds, est, fresh)
             self.controllers[str(name)] = spec
 
     # runs and world ----------------------------------------------------------------------
@@ -548,7 +551,11 @@ class ConsensusAgent(AgentLogic):
     def __init__(self, robot: str, gains: AgentGains, ctrl: ControllerSpec) -> None:
         super().__init__(robot, (robot,) + tuple(nb.name for nb in gains.neighbours))
         self.gains, self.ctrl = gains, ctrl
+        self._last_tick: dict[str, float] = {}
 
+    # A neighbour's position enters the repulsion only in a period that brought a new sample of
+    # it (fresh_samples_only): the sample the bus holds before the first delayed one is due
+    # (constant initial history) says where the neighbour *started*, not where it is.
     def neighbour_position_m(self, t_s: float, msg: State) -> np.ndarray:
         """Where neighbour j is believed to be now, from its delivered sample."""
         p = np.array([msg["x_m"], msg["y_m"]], dtype=float)
@@ -572,7 +579,10 @@ class ConsensusAgent(AgentLogic):
                 continue
             used.append(nb)
             x_js.append(_error_state(msg))
-            p_js.append(self.neighbour_position_m(t_s, msg))
+            fresh = float(msg["tick"]) > self._last_tick.get(nb.name, -1.0)
+            self._last_tick[nb.name] = float(msg["tick"])
+            if fresh or not self.ctrl.fresh_only:
+                p_js.append(self.neighbour_position_m(t_s, msg))
             diag[f"tick_{nb.name}"] = float(msg["tick"])
             diag[f"age_{nb.name}_s"] = t_s - float(msg["t_s"])
         gains = AgentGains(self.gains.K_ii, self.gains.B, tuple(used))
