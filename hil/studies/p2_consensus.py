@@ -419,15 +419,17 @@ class P2Consensus(Study):
         u_max = ca_max = age_max = 0.0
         for n in names:
             cmd = data.commands.get(n, {})
-            for key in ("ux", "uy"):
-                if key in cmd and len(cmd[key]):
-                    u_max = max(u_max, float(np.nanmax(np.abs(cmd[key]))))
-            for key in ("ca_x", "ca_y"):
-                if key in cmd and len(cmd[key]):
-                    ca_max = max(ca_max, float(np.nanmax(np.abs(cmd[key]))))
+            # commands.csv has a column per neighbour of anyone: NaN in other robots' rows
             for key, col in cmd.items():
-                if key.startswith("age_") and len(col):
-                    age_max = max(age_max, float(np.nanmax(col)))
+                vals = np.abs(col[np.isfinite(col)])
+                if not len(vals):
+                    continue
+                if key in ("ux", "uy"):
+                    u_max = max(u_max, float(vals.max()))
+                elif key in ("ca_x", "ca_y"):
+                    ca_max = max(ca_max, float(vals.max()))
+                elif key.startswith("age_"):
+                    age_max = max(age_max, float(vals.max()))
         out.update({"max_abs_u": u_max, "max_abs_u_ca": ca_max, "neighbour_age_max_s": age_max})
         return out
 
