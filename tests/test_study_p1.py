@@ -2,42 +2,25 @@
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from drivers.sim_diffdrive import SimDiffDriveRobot
-from hil.errors import ConfigError
 from hil.experiment import load_experiment
 from hil.studies.base import RunData, RunResult, RunSpec
+from tests import config_variants
+from tests.config_variants import expect_error, line_of
 
 EXP = Path(__file__).resolve().parent.parent / "experiments" / "p1_formation.yaml"
-BASE = EXP.read_text()
+
+
+def variant(tmp_path: Path, old: str, new: str, name: str = "p1_variant.yaml") -> tuple[Path, str]:
+    return config_variants.variant(EXP, tmp_path, old, new, name)
 
 
 # helpers ---------------------------------------------------------------------------------------
-def variant(tmp_path: Path, old: str, new: str) -> tuple[Path, str]:
-    assert old in BASE, old
-    text = BASE.replace(old, new, 1)
-    p = tmp_path / "p1_variant.yaml"
-    p.write_text(text)
-    return p, text
-
-
-def line_of(text: str, needle: str, start_after: str | None = None) -> int:
-    offset = text.index(start_after) if start_after else 0
-    return text[:text.index(needle, offset)].count("\n") + 1
-
-
-def expect_error(path: Path, line: int, field: str, message: str) -> None:
-    with pytest.raises(ConfigError) as exc:
-        load_experiment(path)
-    msg = str(exc.value)
-    assert "\n" not in msg
-    assert msg.startswith(f"{path}:{line}: {field}: "), msg
-    assert re.search(message, msg), msg
 
 
 def run_direct(exp, spec: RunSpec) -> RunData:

@@ -5,47 +5,31 @@ from __future__ import annotations
 
 import csv
 import json
-import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.errors import ConfigError
 from hil.experiment import load_experiment
 from hil.runner import Runner, RunOptions
 from hil.studies.base import RunSpec
+from tests import config_variants
+from tests.config_variants import expect_error, line_of
 
 ROOT = Path(__file__).resolve().parent.parent
 EXP3 = ROOT / "experiments" / "p2_three_robots.yaml"
 EXP4 = ROOT / "experiments" / "p2_four_robots.yaml"
-BASE = EXP3.read_text()
 TAU_TICKS = 10          # τ = 1 s at period 0.1 s
 
 
 def variant(tmp_path: Path, old: str, new: str, name: str = "p2_variant.yaml") -> tuple[Path, str]:
-    assert old in BASE, old
-    text = BASE.replace(old, new, 1)
-    p = tmp_path / name
-    p.write_text(text)
-    return p, text
-
-
-def line_of(text: str, needle: str) -> int:
-    return text[:text.index(needle)].count("\n") + 1
-
-
-def expect_error(path: Path, line: int, field: str, message: str) -> None:
-    with pytest.raises(ConfigError) as exc:
-        load_experiment(path)
-    msg = str(exc.value)
-    assert "\n" not in msg
-    assert msg.startswith(f"{path}:{line}: {field}: "), msg
-    assert re.search(message, msg), msg
+    return config_variants.variant(EXP3, tmp_path, old, new, name)
 
 
 # configuration ----------------------------------------------------------------------------------
+
+
 def test_runs_cases_and_matrices():
     exp = load_experiment(EXP3)
     assert [r.label for r in exp.study.runs()] == ["closed_chain-delayed_consensus",
@@ -133,7 +117,7 @@ def _commands(folder: Path, robot: str) -> list[dict[str, str]]:
 def delayed_and_undelayed(tmp_path_factory):
     base = tmp_path_factory.mktemp("p2")
     zero = base / "p2_no_delay.yaml"
-    zero.write_text(BASE.replace("default: {delay_s: 1.0}", "default: {delay_s: 0.0}"))
+    zero.write_text(EXP3.read_text().replace("default: {delay_s: 1.0}", "default: {delay_s: 0.0}"))
     return base, _run(EXP3, base / "tau1"), _run(zero, base / "tau0")
 
 

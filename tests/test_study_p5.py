@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import re
 from pathlib import Path
 
 import numpy as np
@@ -13,33 +12,16 @@ import pytest
 
 from drivers.factory import open_device
 from hil.cli import main
-from hil.errors import ConfigError
 from hil.experiment import load_experiment
 from hil.studies.base import RunSpec
+from tests import config_variants
+from tests.config_variants import expect_error, line_of
 
 EXP = Path(__file__).resolve().parent.parent / "experiments" / "p5_containment.yaml"
-BASE = EXP.read_text()
 
 
-def variant(tmp_path: Path, old: str, new: str) -> tuple[Path, str]:
-    assert old in BASE, old
-    text = BASE.replace(old, new, 1)
-    p = tmp_path / "p5_variant.yaml"
-    p.write_text(text)
-    return p, text
-
-
-def line_of(text: str, needle: str) -> int:
-    return text[:text.index(needle)].count("\n") + 1
-
-
-def expect_error(path: Path, line: int, field: str, message: str) -> None:
-    with pytest.raises(ConfigError) as exc:
-        load_experiment(path)
-    msg = str(exc.value)
-    assert "\n" not in msg
-    assert msg.startswith(f"{path}:{line}: {field}: "), msg
-    assert re.search(message, msg), msg
+def variant(tmp_path: Path, old: str, new: str, name: str = "p5_variant.yaml") -> tuple[Path, str]:
+    return config_variants.variant(EXP, tmp_path, old, new, name)
 
 
 @pytest.fixture(scope="module")
