@@ -334,8 +334,7 @@ class Runner:
                     prev[name] = state
                     self._put(bus, "state", name, {"robot": name, "tick": k, "t_s": t, **state})
                 if k < ticks:
-                    seq = self._agents_step(k, t, agents, ports, devices, bus, wait_s, lockstep,
-                                            seq)
+                    self._agents_step(k, t, agents, ports, devices, bus, wait_s, lockstep)
                     seq = self._device_events(k, t, devices, bus, seq)
                     if k % stats_every == 0:
                         for name, dev in devices.items():
@@ -370,7 +369,7 @@ class Runner:
 
     def _agents_step(self, k: int, t: float, agents: list[AgentLogic],
                      ports: Mapping[str, AgentPort], devices: Mapping[str, Device], bus: RunBus,
-                     wait_s: float, lockstep: bool, seq: int) -> int:
+                     wait_s: float, lockstep: bool) -> None:
         received: dict[str, dict[str, Any]] = {}
         for agent in agents:  # phase 1: local terms of coupled controllers
             port = ports[agent.robot]
@@ -401,7 +400,6 @@ class Runner:
             msg: dict[str, Any] = {"robot": agent.robot, "tick": k, "t_s": t, **cmd}
             msg.update({f"applied_{key}": v for key, v in applied.items()})
             self._put(bus, "cmd", agent.robot, msg)
-        return seq
 
     def _device_events(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus,
                        seq: int) -> int:
