@@ -195,10 +195,15 @@ class FakeEPuck:
         self._thread.start()
         return self
 
+    def request_stop(self) -> None:
+        """Ask the serving thread to end (``stop`` waits for it); lets many fakes stop at once."""
+        self._stopping.set()
+
     def stop(self) -> None:
         self._stopping.set()
         if self._thread is not None:
-            self._thread.join(timeout=5.0)
+            # the thread checks the flag every 20 ms; it is a daemon, so exit is never held
+            self._thread.join(timeout=2.0)
         self._close_link()
         if self._listen is not None:
             self._listen.close()

@@ -88,6 +88,8 @@ def cmd_fake_epuck(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
         for fake in fakes:
+            fake.request_stop()
+        for fake in fakes:
             fake.stop()
 
 

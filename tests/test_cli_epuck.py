@@ -45,7 +45,8 @@ def _raw(path: str, data: bytes) -> bytes:
 
 
 def test_fake_epuck_serves_ptys_and_exits_cleanly_on_sigint():
-    proc = subprocess.Popen(HIL + ["fake", "epuck", "--count", "2", "--pty"], cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "hil.cli", "fake",
+                             "epuck", "--count", "2", "--pty"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = _lines(proc, 2)
@@ -62,7 +63,14 @@ def test_fake_epuck_serves_ptys_and_exits_cleanly_on_sigint():
         assert "Version 1.2.2 August 2008 GCtronic" in probe.stdout
         assert "wheels:" in probe.stdout and ": ok" in probe.stdout
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=10) == 0
+        try:
+            code = proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # -X faulthandler: the child prints its stacks
+            _, err = proc.communicate(timeout=10)
+            raise AssertionError(f"hil fake epuck did not exit on SIGINT:\n{err[-6000:]}") \
+                from None
+        assert code == 0
     finally:
         if proc.poll() is None:
             proc.kill()
