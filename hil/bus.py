@@ -82,15 +82,23 @@ class LinkSchedule:
     """Delivery of one directed link (src → dst): when each received sample becomes visible.
 
     A sample published at ``t_s`` is due at ``t_s + delay_s + U(0, jitter_s)`` unless dropped
-    (probability ``drop``). The random draws come from a generator seeded by the run's seed and
-    the link's name, so the same seed gives the same deliveries.
+    (probability ``drop``). With ``update_s`` > 0 the receiver takes a new sample only at update
+    instants spaced ``N(update_s, update_std_s)`` apart (truncated to positive values; the first
+    at t = 0) and holds it in between — paper P4's random update times. The random draws come
+    from a generator seeded by the run's seed and the link's name: same seed, same deliveries.
     """
 
     def __init__(self, src: str, dst: str, *, delay_s: float = 0.0, jitter_s: float = 0.0,
-                 drop: float = 0.0, seed: int = 0) -> None:
+                 drop: float = 0.0, update_s: float = 0.0, update_std_s: float = 0.0,
+                 seed: int = 0) -> None:
         self.src, self.dst = src, dst
         self.delay_s, self.jitter_s, self.drop = delay_s, jitter_s, drop
+        self.update_s, self.update_std_s = update_s, update_std_s
         self._rng = np.random.default_rng([seed, zlib.crc32(f"{src}->{dst}".encode())])
+        # a stream of its own for update instants, so they do not depend on drops or jitter
+        self._update_rng = np.random.default_rng([seed, zlib.crc32(f"{src}=>{dst}".encode())])
+        self._next_update_s = 0.0
+        self.updates: list[float] = []
         self._pending: deque[tuple[float, Message]] = deque()
         self._current: Message | None = None
         self.received = 0
@@ -111,9 +119,25 @@ class LinkSchedule:
         if self.jitter_s > 0:
             self._pending = deque(sorted(self._pending, key=lambda p: (p[0], p[1]["tick"])))
 
+    def _interval_s(self) -> float:
+        if self.update_std_s <= 0:
+            return self.update_s
+        while True:  # a normal truncated to positive values
+            dt = float(self._update_rng.normal(self.update_s, self.update_std_s))
+            if dt > 1e-6:
+                return dt
+
     def delivered(self, now_s: float, eps: float = 1e-9) -> Message | None:
         """The newest sample due by ``now_s``; before the first is due, the oldest held sample
         stands in (constant initial history, as for delay-differential equations)."""
+        if self.update_s > 0:
+            if now_s + eps < self._next_update_s:
+                if self._current is not None:
+                    return self._current  # hold between update instants
+            else:
+                self.updates.append(self._next_update_s)
+                while self._next_update_s <= now_s + eps:
+                    self._next_update_s += self._interval_s()
         while self._pending and self._pending[0][0] <= now_s + eps:
             _, msg = self._pending.popleft()
             if self._current is None or msg["tick"] >= self._current["tick"]:

@@ -21,16 +21,19 @@ from hil.studies.base import RobotSpec, Study
 GENERIC_KEYS = ("experiment", "study", "description", "extends", "period_s", "duration_s", "seed",
                 "pose_source", "sim", "robots", "bus")
 ROBOT_KEYS = ("role", "model", "initial", "sim_device")
-LINK_KEYS = ("delay_s", "jitter_s", "drop")
+LINK_KEYS = ("delay_s", "jitter_s", "drop", "update_s", "update_std_s")
 
 
 @dataclass(frozen=True)
 class LinkSpec:
-    """How a bus link delivers samples: fixed delay [s], uniform jitter [s], drop probability."""
+    """How a bus link delivers samples: fixed delay [s], uniform jitter [s], drop probability,
+    and update instants every ``N(update_s, update_std_s)`` seconds (0: every sample)."""
 
     delay_s: float = 0.0
     jitter_s: float = 0.0
     drop: float = 0.0
+    update_s: float = 0.0
+    update_std_s: float = 0.0
 
 
 @dataclass
@@ -90,9 +93,15 @@ def _link_spec(node: Node) -> LinkSpec:
     delay = get("delay_s")
     jitter = get("jitter_s")
     drop = get("drop")
+    update = get("update_s")
+    update_std = get("update_std_s")
+    if update_std is not None and update is None:
+        raise update_std.error("update_std_s needs update_s (the mean time between updates)")
     return LinkSpec(delay_s=delay.as_float(min=0) if delay else 0.0,
                     jitter_s=jitter.as_float(min=0) if jitter else 0.0,
-                    drop=drop.as_float(min=0, max=1) if drop else 0.0)
+                    drop=drop.as_float(min=0, max=1) if drop else 0.0,
+                    update_s=update.as_float(min=0) if update else 0.0,
+                    update_std_s=update_std.as_float(min=0) if update_std else 0.0)
 
 
 def load_experiment(path: str | Path) -> Experiment:

@@ -110,3 +110,29 @@ def test_delay_through_two_sessions(bus):
         assert [lt for _, lt in got][5:] == list(range(15))  # L arrives 0.5 s = 5 ticks later
     finally:
         port.close()
+
+
+def test_update_instants_hold_samples_between_updates():
+    link = LinkSchedule("L", "F", update_s=2.0)
+    seen = []
+    for k in range(60):
+        link.push(_msg(k))
+        seen.append(link.delivered(k * 0.1)["tick"])
+    # a new sample at t = 0, 2, 4 s; held in between
+    assert seen[:20] == [0] * 20 and seen[20:40] == [20] * 20 and seen[40:] == [40] * 20
+    assert link.updates == [0.0, 2.0, 4.0]
+
+
+def test_random_update_times_are_seeded_and_positive():
+    def instants(seed: int) -> list[float]:
+        link = LinkSchedule("L", "F", update_s=2.0, update_std_s=0.5, seed=seed)
+        for k in range(1000):
+            link.push(_msg(k))
+            link.delivered(k * 0.1)
+        return link.updates
+
+    a, b, c = instants(4), instants(4), instants(5)
+    assert a == b and a != c
+    gaps = [y - x for x, y in zip(a, a[1:], strict=False)]
+    assert all(g > 0 for g in gaps)
+    assert 1.6 < sum(gaps) / len(gaps) < 2.6  # mean 2 s, quantised to the 0.1 s period
