@@ -128,8 +128,8 @@ class MamdaniFIS:
         out = np.empty((len(self.rules), n))
         for i, rule in enumerate(self.rules):
             degree = np.ones(n)
-            for var, s in rule.when:
-                mu = self.inputs[var].sets[s](values[var])
+            for var_name, set_name in rule.when:
+                mu = self.inputs[var_name].sets[set_name](values[var_name])
                 degree = degree * mu if self.and_op == "prod" else np.minimum(degree, mu)
             out[i] = degree * self._weights[i]
         return out
