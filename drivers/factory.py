@@ -4,6 +4,7 @@ Schemes (module:Class, imported lazily so a missing vendor library breaks only i
   diffdrive+sim://          a simulated robot straight on its plant (no wire protocol)
   linear+sim://             a simulated linear agent (paper P2's per-axis model)
   manipulator+sim://        a simulated mobile manipulator (paper P5: unicycle + 3-DOF arm)
+  vehicle+sim://            a simulated turn-rate-limited vehicle (paper P4)
   epuck:///dev/rfcomm0      e-puck over a serial device (Bluetooth rfcomm, USB, pty)
   epuck+tcp://HOST:PORT     e-puck over TCP (a serial bridge or the e-puck2 WiFi port 1000)
   epuck+fake://             a protocol-exact fake e-puck on a pty, backed by a plant
@@ -22,6 +23,7 @@ _REGISTRY: dict[str, str] = {
     "diffdrive+sim": "drivers.sim_diffdrive:SimDiffDriveRobot",
     "linear+sim": "drivers.sim_linear:SimLinearAgent",
     "manipulator+sim": "drivers.sim_manipulator:SimMobileManipulator",
+    "vehicle+sim": "drivers.sim_vehicle:SimVehicle",
     "epuck": "drivers.epuck:EPuckRobot",
     "epuck+tcp": "drivers.epuck:EPuckRobot",
     "epuck+wifi": "drivers.epuck:EPuckRobot",

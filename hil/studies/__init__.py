@@ -13,6 +13,8 @@ _REGISTRY: dict[str, str] = {
     "p1_formation": "hil.studies.p1_formation:P1Formation",
     "p2_consensus": "hil.studies.p2_consensus:P2Consensus",
     "p3_scara": "hil.studies.p3_scara:P3Scara",
+    "p4_leader_selection": "hil.studies.p4_leader_selection:P4LeaderSelection",
+    "p4_formation": "hil.studies.p4_formation:P4Formation",
     "p5_containment": "hil.studies.p5_containment:P5Containment",
 }
 
