@@ -1,0 +1,136 @@
+"""The P4 leader-selection study: configuration errors, agents, and `hil run` end to end."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.cli import main
+from hil.experiment import load_experiment
+from hil.studies.base import RunSpec
+from tests import config_variants
+from tests.config_variants import expect_error, line_of
+
+EXP = Path(__file__).resolve().parent.parent / "experiments" / "p4_leader_selection.yaml"
+
+
+def variant(tmp_path: Path, old: str, new: str) -> tuple[Path, str]:
+    return config_variants.variant(EXP, tmp_path, old, new, "p4_leader_variant.yaml")
+
+
+@pytest.fixture(scope="module")
+def exp():
+    return load_experiment(EXP)
+
+
+# configuration ----------------------------------------------------------------------------------
+def test_runs_and_paper_values(exp):
+    labels = [r.label for r in exp.study.runs()]
+    assert labels == ["case1-fis1", "case1-fis2", "case1-fis3", "case2-fis1", "case2-fis2",
+                      "case2-fis3", "case3-fis1", "case3-fis2", "case3-fis3", "case4-fis2",
+                      "case4-fis3", "case5-fis3"]
+    assert exp.study.paper_values(RunSpec("case3", "fis3")) == {"pick": 2.0, "tie": 1.0}
+    assert exp.study.paper_values(RunSpec("case4", "fis3")) == {"pick": 1.0, "tie": 0.0}
+    assert exp.study.paper_values(RunSpec("case4", "fis1")) == {}
+
+
+def test_rule_with_unknown_set(tmp_path):
+    p, text = variant(tmp_path, "      - [NM, Med]\n", "      - [NX, Med]\n")
+    expect_error(p, line_of(text, "[NX, Med]"), "fis.fis1.rules[1]", "no set 'NX'")
+
+
+def test_rule_of_wrong_length(tmp_path):
+    p, text = variant(tmp_path, '      - ["-", "-", Low, Medium]\n', '      - ["-", Low, Medium]\n')
+    expect_error(p, line_of(text, '["-", Low, Medium]'), "fis.fis3.rules[9]", "expected 4 names")
+
+
+def test_decreasing_break_points(tmp_path):
+    p, text = variant(tmp_path, "NS: [tri, -100, -50, 0]", "NS: [tri, -100, 50, 0]")
+    expect_error(p, line_of(text, "NS: [tri, -100, 50, 0]"), "fis.fis1.inputs.alpha_deg.sets.NS",
+                 "must not decrease")
+
+
+def test_unknown_input_and_mf_kind(tmp_path):
+    p, text = variant(tmp_path, "      d_parn:\n", "      d_paran:\n")
+    expect_error(p, line_of(text, "d_paran:"), "fis.fis3.inputs.d_paran",
+                 "unknown key .did you mean .d_parn.")
+    p, text = variant(tmp_path, "Low: [tri, -1, 0, 1]", "Low: [bell, -1, 0, 1]")
+    expect_error(p, line_of(text, "[bell"), "fis.fis3.inputs.d_parn.sets.Low[0]",
+                 "'bell' is not one of")
+
+
+def test_paper_and_case_errors(tmp_path):
+    p, text = variant(tmp_path, "case4: V1, case5: V2}", "case4: V4, case5: V2}")
+    expect_error(p, line_of(text, "case4: V4"), "paper.fis3.case4", "'V4' is not a vehicle")
+    p, text = variant(tmp_path, "fis1: {case1: V2,", "fis1: {case7: V2,")
+    expect_error(p, line_of(text, "case7: V2"), "paper.fis1.case7", "unknown case 'case7'")
+    p, text = variant(tmp_path, "V3: {x_m: -300, y_m: 400, vx_m_s: 5, vy_m_s: 0}",
+                      "V3: {x_m: -300, y_m: 400, vx_m_s: 0, vy_m_s: 0}")
+    expect_error(p, line_of(text, "x_m: -300"), "cases.case5.vehicles.V3.vx_m_s", "at rest")
+
+
+def test_selection_and_robot_errors(tmp_path):
+    p, text = variant(tmp_path, "  decide_at: initial\n", "  decide_at: middle\n")
+    expect_error(p, line_of(text, "decide_at: middle"), "selection.decide_at",
+                 "'middle' is not one of final, initial")
+    p, text = variant(tmp_path, "V2: {role: vehicle, model: vehicle, initial: {}}",
+                      "V2: {role: vehicle, model: vehicle, initial: {x_m: 1}}")
+    expect_error(p, line_of(text, "initial: {x_m: 1}"), "robots.V2.initial", "leave empty")
+    p, text = variant(tmp_path, "V1: {x_m: 100, y_m: 0, vx_m_s: 5, vy_m_s: 5}",
+                      "V1: {x_m: 100, y_m: 0, vx_m_s: 5, vz_m_s: 5}")
+    expect_error(p, line_of(text, "vz_m_s"), "cases.case1.vehicles.V1.vz_m_s", "unknown key")
+
+
+# agents ---------------------------------------------------------------------------------------
+def test_agents_hear_everyone_and_vote(exp):
+    st = exp.study
+    spec = RunSpec("case3", "fis3")
+    agents = st.agents(spec)
+    assert [a.state_inputs for a in agents] == [("V1", "V2", "V3"), ("V2", "V1", "V3"),
+                                                ("V3", "V1", "V2")]
+    world = st.build_world(spec, np.random.default_rng(0))
+    states = {n: st.state_from_reading(n, p.truth(), None, 0.5) for n, p in world.plants.items()}
+    votes = [a.command(0.0, {n: states[n] for n in a.state_inputs}, {}) for a in agents]
+    assert all(v["pick"] == 2.0 and v["tie"] == 1.0 for v in votes)
+    assert votes[2]["tied_V3"] == 1.0 and votes[0]["tied_V1"] == 0.0
+    # every vehicle is commanded along the 45° line at its own speed
+    assert votes[1]["vx_cmd_m_s"] == pytest.approx(5 / np.sqrt(2))
+    assert votes[1]["vy_cmd_m_s"] == pytest.approx(5 / np.sqrt(2))
+    # a vehicle not heard from yet: no vote, but still a motion command
+    fresh = st.agents(spec)[0]
+    cmd = fresh.command(0.0, {"V1": states["V1"]}, {})
+    assert "pick" not in cmd and "vx_cmd_m_s" in cmd
+
+
+# end to end --------------------------------------------------------------------------------------
+def _run(tmp_path: Path, name: str) -> tuple[int, dict]:
+    out = tmp_path / name
+    rc = main(["run", str(EXP), "--out", str(out), "--no-progress"])
+    return rc, json.loads((out / "summary.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def summary(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("p4ls"), "a")
+
+
+def test_hil_run_reproduces_the_published_picks(summary):
+    rc, s = summary
+    assert s["status"] == "completed"
+    checks = {c["name"]: c["passed"] for c in s["checks"]}
+    assert len(checks) == 13
+    failed = [n for n, ok in checks.items() if not ok]
+    # the one published pick we cannot reproduce (see test_leader_selection): 2-input case 4
+    assert failed == ["case4 fis2: picks V2"], failed
+    assert checks["case3 fis3: picks tie V2/V3"]
+    assert checks["every agent votes the same leader at every tick"]
+    assert rc == 1   # `hil run` exits 1 when a paper check fails
+
+
+def test_hil_run_is_deterministic(summary, tmp_path):
+    _, first = summary
+    _, again = _run(tmp_path, "b")
+    assert [r.get("metrics") for r in again["runs"]] == [r.get("metrics") for r in first["runs"]]
