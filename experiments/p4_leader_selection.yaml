@@ -36,7 +36,10 @@ vehicle:
 #   decimals; 0.01 = one unit of the last printed digit). Ties are reported, pick = lowest index.
 # decide_at: initial → the vote of the first tick (the initial states that name the cases);
 #   final → the last tick. The thesis's picks come from trajectory figures whose run length and
-#   vehicle parameters are not given; we compare the initial vote (see the report for `final`).
+#   vehicle parameters are not given; we compare the initial vote. Measured with these sets:
+#   initial vote 11/12 published picks; `final` (last vote, t = 1.5 s, r_limit 20 m) 9/12
+#   (2-input case 3 flips to V3, the 3-input case-3 tie breaks to V3); a 60 s run, when the
+#   vehicles are on the line, 5/12 (r_limit 20 m; 8/12 with 50 m).
 # motion: turn_to_line → keep the speed and command the line's heading (the testing algorithm:
 #   "vehicles moved with constant speed to match the desired formation direction"); hold → keep
 #   the initial velocity.

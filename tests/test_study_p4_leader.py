@@ -106,10 +106,10 @@ def test_agents_hear_everyone_and_vote(exp):
 
 
 # end to end --------------------------------------------------------------------------------------
-def _run(tmp_path: Path, name: str) -> tuple[int, dict]:
+def _run(tmp_path: Path, name: str, *extra: str) -> tuple[int, dict, Path]:
     out = tmp_path / name
-    rc = main(["run", str(EXP), "--out", str(out), "--no-progress"])
-    return rc, json.loads((out / "summary.json").read_text())
+    rc = main(["run", str(EXP), "--out", str(out), "--no-progress", *extra])
+    return rc, json.loads((out / "summary.json").read_text()), out
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +118,7 @@ def summary(tmp_path_factory):
 
 
 def test_hil_run_reproduces_the_published_picks(summary):
-    rc, s = summary
+    rc, s, out = summary
     assert s["status"] == "completed"
     checks = {c["name"]: c["passed"] for c in s["checks"]}
     assert len(checks) == 13
@@ -128,9 +128,13 @@ def test_hil_run_reproduces_the_published_picks(summary):
     assert checks["case3 fis3: picks tie V2/V3"]
     assert checks["every agent votes the same leader at every tick"]
     assert rc == 1   # `hil run` exits 1 when a paper check fails
-
+    for fis in ("fis1", "fis2", "fis3"):
+        assert (out / f"leader_selection_{fis}.png").stat().st_size > 10_000
+    # the vote crossed the bus: every agent's commands hold every vehicle's LC
+    header = (out / "case3-fis3" / "commands.csv").read_text().splitlines()[0].split(",")
+    assert {"lc_V1", "lc_V2", "lc_V3", "pick", "tie", "vx_cmd_m_s"} <= set(header)
 
 def test_hil_run_is_deterministic(summary, tmp_path):
-    _, first = summary
-    _, again = _run(tmp_path, "b")
+    _, first, _ = summary
+    _, again, _ = _run(tmp_path, "b", "--no-plots")
     assert [r.get("metrics") for r in again["runs"]] == [r.get("metrics") for r in first["runs"]]
