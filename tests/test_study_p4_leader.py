@@ -138,3 +138,37 @@ def test_hil_run_is_deterministic(summary, tmp_path):
     _, first, _ = summary
     _, again, _ = _run(tmp_path, "b", "--no-plots")
     assert [r.get("metrics") for r in again["runs"]] == [r.get("metrics") for r in first["runs"]]
+
+
+def test_votes_use_what_the_bus_delivered(summary, tmp_path):
+    """With a 0.5 s link delay each agent sees the others one tick late: same first vote,
+    different capabilities afterwards (its own state is fresh, the others' are not)."""
+    _, _, out = summary
+    p, _ = variant(tmp_path, "seed: 4\n", "seed: 4\nbus: {links: {default: {delay_s: 0.5}}}\n")
+    out_d = tmp_path / "delay"
+    main(["run", str(p), "--out", str(out_d), "--no-progress", "--no-plots"])
+
+    def lc_rows(folder: Path) -> list[list[str]]:
+        lines = (folder / "case3-fis2" / "commands.csv").read_text().splitlines()
+        head = lines[0].split(",")
+        cols = [head.index(c) for c in ("tick", "robot", "lc_V1", "lc_V2", "lc_V3")]
+        return [[row.split(",")[c] for c in cols] for row in lines[1:]]
+
+    fresh, late = lc_rows(out), lc_rows(out_d)
+    assert [r for r in fresh if r[0] == "0"] == [r for r in late if r[0] == "0"]
+    assert [r for r in fresh if r[0] == "1"] != [r for r in late if r[0] == "1"]
+
+
+def test_metrics_skip_ticks_without_a_vote(exp):
+    from hil.studies.base import RunData
+
+    nan = float("nan")
+    cols = {"pick": np.array([nan, 3.0, 2.0]), "tie": np.array([nan, 0.0, 0.0])}
+    for v in ("V1", "V2", "V3"):
+        cols[f"lc_{v}"] = np.array([nan, 0.1, 0.2])
+        cols[f"tied_{v}"] = np.array([nan, float(v == "V3"), float(v == "V2")])
+    data = RunData(RunSpec("case2", "fis1"), {}, {v: cols for v in ("V1", "V2", "V3")})
+    m = exp.study.metrics(data)
+    assert m["pick"] == 3.0 and m["tied_V3"] == 1.0 and m["agree"] == 1.0
+    assert m["pick_final"] == 2.0 and m["pick_changes"] == 1.0
+    assert np.isnan(exp.study.metrics(RunData(RunSpec("case2", "fis1"), {}, {}))["pick"])

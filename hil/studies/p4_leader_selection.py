@@ -242,20 +242,27 @@ class P4LeaderSelection(Study):
 
     # results -----------------------------------------------------------------------------------
     def metrics(self, data: RunData) -> dict[str, float]:
-        """The vote at ``decide_at``: pick (1-based), tie flag, every LC, agreement, final pick."""
-        row = 0 if self.options.decide_at == "initial" else -1
+        """The vote at ``decide_at`` (first / last tick with a vote): pick (1-based), tie flag,
+        every LC and tied flag, whether all agents voted alike at every tick, the final pick and
+        how often the pick changed during the run."""
         votes = [data.commands[v] for v in self.vehicles if v in data.commands]
-        if not votes or len(votes[0].get("pick", [])) == 0:
+        voted = (np.flatnonzero(np.isfinite(np.asarray(votes[0]["pick"], dtype=float)))
+                 if votes and "pick" in votes[0] else np.array([], dtype=int))
+        if voted.size == 0:
             return {"pick": float("nan"), "tie": float("nan"), "agree": 0.0}
+        # a tick without a vote (a vehicle not heard from yet) does not count
+        row = int(voted[0] if self.options.decide_at == "initial" else voted[-1])
         first = votes[0]
         m: dict[str, float] = {"pick": float(first["pick"][row]), "tie": float(first["tie"][row])}
         for v in self.vehicles:
             m[f"lc_{v}"] = float(first[f"lc_{v}"][row])
             m[f"tied_{v}"] = float(first[f"tied_{v}"][row])
-        m["agree"] = float(all(np.array_equal(np.asarray(c["pick"]), np.asarray(first["pick"]))
-                               for c in votes))
-        m["pick_final"] = float(first["pick"][-1])
-        m["pick_changes"] = float(np.count_nonzero(np.diff(np.asarray(first["pick"]))))
+        m["agree"] = float(all(np.array_equal(np.asarray(c.get("pick", []), dtype=float),
+                                              np.asarray(first["pick"], dtype=float),
+                                              equal_nan=True) for c in votes))
+        picks = np.asarray(first["pick"], dtype=float)[voted]
+        m["pick_final"] = float(picks[-1])
+        m["pick_changes"] = float(np.count_nonzero(np.diff(picks)))
         return m
 
     def paper_values(self, run: RunSpec) -> dict[str, float]:
