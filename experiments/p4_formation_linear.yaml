@@ -1,0 +1,156 @@
+# Paper P4 — fuzzy formation controller of the thesis (seed 003, papers.md §P4, thesis §4):
+# a leader L and followers F1, F2 (turn-rate-limited vehicles, §3.2) under the DR / CR /
+# Velocity FIS (Tables 10-14). Linear leader motion, cases 1a-4a (V_max 10 m/s, Table 15)
+# and 1b-4b (V_max 5 m/s, Table 16); final percent errors compared with Table 17.
+# Runs: every case × controller (1a-fuzzy, ..., 4b-fuzzy).
+
+experiment: p4_formation_linear
+study: p4_formation
+description: >
+  Leader-follower formation of three vehicles with the fuzzy formation controller (DR FIS 28
+  rules, CR FIS 7 rules, Velocity FIS 49 rules), leader data every Δt = 2 s over the bus;
+  final DR/CR percent errors vs Table 17, 4x = 3x (rotation/translation invariance).
+period_s: 1.0          # our choice; the thesis' Δt = 2 s is two periods (delivered by the bus)
+# The thesis' run lengths are not given ("depends on the initial states"); case 3b needs
+# about 2000 s before its CR error is small (leader at 4.45 of 5 m/s: the Velocity FIS
+# leaves little room for the cross-range part).
+duration_s: 2400
+seed: 4
+pose_source: {kind: truth}
+sim: {device: "vehicle+sim://"}
+# Δt between follower data updates: a follower takes a new leader sample every 2 s and holds it.
+bus: {links: {default: {update_s: 2.0}}}
+
+# Initial states are per case (cases.<case>.leader / followers), so `initial` stays empty.
+robots:
+  L:  {role: leader,   model: vehicle, initial: {}}
+  F1: {role: follower, model: vehicle, initial: {}}
+  F2: {role: follower, model: vehicle, initial: {}}
+
+# The vehicle model of §3.2 (sim_backends/vehicle.py). The thesis gives no numbers: our choice
+# r_limit 20 m (turn rate V/r_limit), k 0.05 m/s per degree turned (γ' = k γ); a vehicle below
+# min_turn_speed turns as if it moved at that speed.
+vehicle: {r_limit_m: 20.0, k_m_s_per_deg: 0.05, min_turn_speed_m_s: 1.0}
+
+# Desired positions in the leader's frame (Table 11: DR_des = -100 m, CR_des = 50 m; F2 on the
+# other side, CR_des = -50 m: our reading of the V formation). CR > 0 is to the leader's left.
+#   recompute: on_update → a follower recomputes its command when a new leader sample arrives
+#     (once per Δt, as the thesis' loop) and holds it; every_tick → each period from the held
+#     sample.
+#   guard: true → if the Velocity FIS still leaves |V_F| > V_max the CR part is scaled down
+#     (our safety net; `guard_scale` < 1 in commands.csv shows when it acts).
+formation:
+  leader: L
+  followers:
+    F1: {dr_des_m: -100.0, cr_des_m: 50.0}
+    F2: {dr_des_m: -100.0, cr_des_m: -50.0}
+  recompute: on_update
+  guard: true
+
+# Table 11 tunings. Error sets by eqs. 17-29 (NZ half-width = nz_fraction·|desired|, NM/PM
+# centres c_m·e(1|2), NH/PH c_h·e(1|2), outer feet ±100000). e_dr_range_m: Table 11 prints
+# [-90, 1100] (eq. 19 from dr_range [-1000, -10] would give [-90, 900]); we use the printed
+# value; e_CR comes from eq. 19 per follower ([-950, 1050] for CR_des 50).
+# Velocity and leader-speed sets exist only in Figs. 40-42: our reconstruction uses the same
+# construction on [V_min, V_max] with the S centre at v_s_fraction·V_max = V_max/3 (an even
+# partition 0, 1/3, 2/3, 1 matching c_m = 2/3; with 0.1 the centroid of the NZ-rule outputs
+# lags the leader speed and the CR error oscillates at 10 %) and symmetric end triangles
+# centred on ±V_max (symmetric_velocity_ends: a fully fired PH gives V_max; with the ±100000
+# foot a fully fired PH gives only 8.9 m/s < the 8.98 m/s leader of case 3a).
+tunings:
+  a:
+    v_max_m_s: 10.0
+    dr_range_m: [-1000.0, -10.0]
+    cr_range_m: [-1000.0, 1000.0]
+    e_dr_range_m: [-90.0, 1100.0]
+    nz_fraction: 0.1
+    c_m: 0.6666666666666666
+    c_h: 1.0
+    v_s_fraction: 0.3333333333333333
+    symmetric_velocity_ends: true
+    resolution: 201
+  b:
+    v_max_m_s: 5.0
+    dr_range_m: [-1000.0, -10.0]
+    cr_range_m: [-1000.0, 1000.0]
+    e_dr_range_m: [-90.0, 1100.0]
+    nz_fraction: 0.1
+    c_m: 0.6666666666666666
+    c_h: 1.0
+    v_s_fraction: 0.3333333333333333
+    symmetric_velocity_ends: true
+    resolution: 201
+
+# fuzzy: Tables 12 (with Table 22's rows 11/18/25), 13, 14; Mamdani, product AND, min
+# implication, probor aggregation, centroid (Table 10).
+controllers:
+  fuzzy: {elastic: false}
+
+# Tables 15/16. Follower initial velocities are the same for both followers (the thesis').
+cases:
+  1a:
+    description: followers close, slow leader (5 m/s), V_max 10 m/s
+    tuning: a
+    leader: {motion: linear, x_m: 0.0, y_m: 0.0, vx_m_s: 3.0, vy_m_s: 4.0}
+    followers: {F1: {x_m: -200.0, y_m: 100.0}, F2: {x_m: -200.0, y_m: -100.0}}
+    follower_velocity_m_s: [7.5, 0.0]
+  2a:
+    description: followers far, slow leader
+    tuning: a
+    leader: {motion: linear, x_m: 0.0, y_m: 0.0, vx_m_s: 3.0, vy_m_s: 4.0}
+    followers: {F1: {x_m: -1000.0, y_m: 0.0}, F2: {x_m: 0.0, y_m: -1000.0}}
+    follower_velocity_m_s: [7.5, 0.0]
+  3a:
+    description: followers far, fast leader (8.98 m/s)
+    tuning: a
+    leader: {motion: linear, x_m: 0.0, y_m: 0.0, vx_m_s: 6.3, vy_m_s: 6.4}
+    followers: {F1: {x_m: -1000.0, y_m: 0.0}, F2: {x_m: 0.0, y_m: -1000.0}}
+    follower_velocity_m_s: [7.5, 0.0]
+  4a:
+    description: case 3a rotated by 180 degrees and translated
+    tuning: a
+    leader: {motion: linear, x_m: -100.0, y_m: -100.0, vx_m_s: -6.3, vy_m_s: -6.4}
+    followers: {F1: {x_m: 900.0, y_m: -100.0}, F2: {x_m: -100.0, y_m: 900.0}}
+    follower_velocity_m_s: [-7.5, 0.0]
+  1b:
+    description: followers close, slow leader (2.47 m/s), V_max 5 m/s
+    tuning: b
+    leader: {motion: linear, x_m: 0.0, y_m: 0.0, vx_m_s: 1.75, vy_m_s: 1.75}
+    followers: {F1: {x_m: -200.0, y_m: 100.0}, F2: {x_m: -200.0, y_m: -100.0}}
+    follower_velocity_m_s: [3.75, 0.0]
+  2b:
+    description: followers far, slow leader
+    tuning: b
+    leader: {motion: linear, x_m: 0.0, y_m: 0.0, vx_m_s: 1.75, vy_m_s: 1.75}
+    followers: {F1: {x_m: -1000.0, y_m: 0.0}, F2: {x_m: 0.0, y_m: -1000.0}}
+    follower_velocity_m_s: [3.75, 0.0]
+  3b:
+    description: followers far, fast leader (4.45 m/s)
+    tuning: b
+    leader: {motion: linear, x_m: 0.0, y_m: 0.0, vx_m_s: 3.1, vy_m_s: 3.2}
+    followers: {F1: {x_m: -1000.0, y_m: 0.0}, F2: {x_m: 0.0, y_m: -1000.0}}
+    follower_velocity_m_s: [3.75, 0.0]
+  4b:
+    description: case 3b rotated by 180 degrees and translated
+    tuning: b
+    leader: {motion: linear, x_m: -100.0, y_m: -100.0, vx_m_s: -3.1, vy_m_s: -3.2}
+    followers: {F1: {x_m: 900.0, y_m: -100.0}, F2: {x_m: -100.0, y_m: 900.0}}
+    follower_velocity_m_s: [-3.75, 0.0]
+
+# Every case below max_pct on DR and CR; the rotated cases equal the originals within
+# invariance_tol_pct percent points (our runs compared with each other).
+checks:
+  max_pct: 10.0
+  invariant_pairs: [[3a, 4a], [3b, 4b]]
+  invariance_tol_pct: 0.01
+
+# Table 17: final percent errors (%e_DR, %e_CR) per follower.
+paper:
+  1a: {F1: {dr_pct: 0.209, cr_pct: 2.966}, F2: {dr_pct: 0.270, cr_pct: 1.189}}
+  2a: {F1: {dr_pct: 0.291, cr_pct: 0.251}, F2: {dr_pct: 0.184, cr_pct: 3.489}}
+  3a: {F1: {dr_pct: 5.607, cr_pct: 0.246}, F2: {dr_pct: 5.603, cr_pct: 0.520}}
+  4a: {F1: {dr_pct: 5.607, cr_pct: 0.246}, F2: {dr_pct: 5.603, cr_pct: 0.520}}
+  1b: {F1: {dr_pct: 0.080, cr_pct: 0.001}, F2: {dr_pct: 0.079, cr_pct: 0.081}}
+  2b: {F1: {dr_pct: 0.079, cr_pct: 0.074}, F2: {dr_pct: 0.081, cr_pct: 0.027}}
+  3b: {F1: {dr_pct: 5.815, cr_pct: 0.223}, F2: {dr_pct: 5.813, cr_pct: 0.367}}
+  4b: {F1: {dr_pct: 5.815, cr_pct: 0.223}, F2: {dr_pct: 5.813, cr_pct: 0.367}}
