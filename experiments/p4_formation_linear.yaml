@@ -10,7 +10,10 @@ description: >
   Leader-follower formation of three vehicles with the fuzzy formation controller (DR FIS 28
   rules, CR FIS 7 rules, Velocity FIS 49 rules), leader data every Δt = 2 s over the bus;
   final DR/CR percent errors vs Table 17, 4x = 3x (rotation/translation invariance).
-period_s: 1.0          # our choice; the thesis' Δt = 2 s is two periods (delivered by the bus)
+# Period = the thesis' Δt = 2 s: its dynamics model is stepped once per Δt and the follower
+# commands once per leader update. The bus still delivers the leader's samples (update_s);
+# p4_formation_random_dt.yaml runs at 1 s where the hold between updates shows.
+period_s: 2.0
 # The thesis' run lengths are not given ("depends on the initial states"); case 3b needs
 # about 2000 s before its CR error is small (leader at 4.45 of 5 m/s: the Velocity FIS
 # leaves little room for the cross-range part).

@@ -24,8 +24,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from hil.control.mamdani import MF, MamdaniFIS, Rule, Variable
+
+Array = NDArray[np.float64]
 
 SETS7 = ("NH", "NM", "NS", "NZ", "PS", "PM", "PH")
 SPEED_SETS = ("NZ", "PS", "PM", "PH")
@@ -139,6 +142,31 @@ def speed_sets(v_max: float, s_center: float, c_m: float = 2.0 / 3.0) \
             "PM": (s_center, m, v_max), "PH": (m, v_max, FAR)}
 
 
+class _SharedMembershipFIS(MamdaniFIS):
+    """The engine with each input set's membership computed once per call (not once per rule):
+    the same numbers as ``MamdaniFIS.firing`` (product/min AND of the same memberships), about
+    five times faster for the 28- and 49-rule tables evaluated one sample at a time."""
+
+    def firing(self, **inputs: ArrayLike) -> Array:
+        values = {}
+        for name, var in self.inputs.items():
+            if name not in inputs:
+                raise ValueError(f"missing input '{name}'")
+            values[name] = np.clip(np.atleast_1d(np.asarray(inputs[name], dtype=float)),
+                                   var.lo, var.hi)
+        n = max(v.shape[0] for v in values.values())
+        mu = {(vn, sn): np.broadcast_to(mf(values[vn]), (n,))
+              for vn, var in self.inputs.items() for sn, mf in var.sets.items()}
+        out = np.empty((len(self.rules), n))
+        for i, rule in enumerate(self.rules):
+            degree = np.ones(n)
+            for var_name, set_name in rule.when:
+                m = mu[(var_name, set_name)]
+                degree = degree * m if self.and_op == "prod" else np.minimum(degree, m)
+            out[i] = degree * self._weights[i]
+        return out
+
+
 def _variable(name: str, lo: float, hi: float,
               sets: dict[str, tuple[float, float, float]]) -> Variable:
     return Variable(name, lo, hi, {k: MF("tri", v) for k, v in sets.items()})
@@ -222,14 +250,14 @@ class FormationFIS:
         v_fcr_in = _variable("v_fcr", t.v_min_m_s, t.v_max_m_s, vs)
         v_lim = _variable("v_fcr_lim", v_lo, v_hi, vs)
         res = t.resolution
-        self.dr_fis = MamdaniFIS(
+        self.dr_fis: MamdaniFIS = _SharedMembershipFIS(
             [e_dr, speed], v_fdr_out,
             [Rule((("e_dr", e), ("v_leader", v)), o) for e, v, o in dr_rules(t.elastic)],
             resolution=res, **kw)
-        self.cr_fis = MamdaniFIS([e_cr], v_fcr_out,
+        self.cr_fis: MamdaniFIS = _SharedMembershipFIS([e_cr], v_fcr_out,
                                  [Rule((("e_cr", e),), o) for e, o in CR_RULES],
                                  resolution=res, **kw)
-        self.vel_fis = MamdaniFIS(
+        self.vel_fis: MamdaniFIS = _SharedMembershipFIS(
             [v_fdr_in, v_fcr_in], v_lim,
             [Rule((("v_fdr", d), ("v_fcr", c)), o) for d, c, o in VEL_RULES],
             resolution=res, **kw)

@@ -154,8 +154,8 @@ class P4Formation(Study):
             self.cases = {c: self.cases[c] for c in keep}
         if (p := doc.get("paper")) is not None:
             self._read_paper(p)
-        if (c := doc.get("checks")) is not None:
-            self._read_checks(c)
+        if (chk := doc.get("checks")) is not None:
+            self._read_checks(chk)
         self._check_update_period(doc)
 
     def _check_update_period(self, doc: Node) -> None:
