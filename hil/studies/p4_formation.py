@@ -118,6 +118,7 @@ class P4Formation(Study):
         self.tunings: dict[str, Tuning] = {}
         self.controllers: dict[str, bool] = {}     # name → elastic
         self.cases: dict[str, CaseSpec] = {}
+        self.all_cases: tuple[str, ...] = ()
         self.paper: dict[str, dict[str, float]] = {}
         self.max_pct = 10.0
         self.invariant_pairs: list[tuple[str, str]] = []
@@ -143,6 +144,7 @@ class P4Formation(Study):
         self._read_tunings(doc["tunings"])
         self._read_controllers(doc["controllers"])
         self._read_cases(doc["cases"])
+        self.all_cases = tuple(self.cases)
         only = doc.get("only_cases")
         if only is not None:
             keep = []
@@ -231,6 +233,8 @@ class P4Formation(Study):
                     lo, hi = _pair(n)
                     if not lo < hi:
                         raise n.error("expected [min, max] with min < max")
+                    if key.startswith("e_") and not lo < 0 < hi:
+                        raise n.error("an error range must contain 0 strictly inside")
                     kw[key] = (lo, hi)
             for key in ("nz_fraction", "c_m", "c_h", "elastic_nz_fraction"):
                 if (n := item.get(key)) is not None:
@@ -325,9 +329,9 @@ class P4Formation(Study):
                 items = [str(x.value) for x in pn]
                 if len(items) != 2:
                     raise pn.error("a pair is [CASE, ROTATED_CASE]")
-                for c in items:
-                    if c not in self.cases:
-                        raise pn.error(f"unknown case '{c}' ({', '.join(self.cases)})")
+                for c in items:   # pairs of cases not run (only_cases) are skipped
+                    if c not in self.all_cases:
+                        raise pn.error(f"unknown case '{c}' ({', '.join(self.all_cases)})")
                 self.invariant_pairs.append((items[0], items[1]))
 
     # runs and world ----------------------------------------------------------------------

@@ -1,0 +1,183 @@
+"""The P4 formation study: config errors, Δt delivered by the bus, end to end, determinism."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.cli import main
+from hil.experiment import load_experiment
+from hil.runner import Runner, RunOptions
+from tests import config_variants
+from tests.config_variants import expect_error, line_of
+
+ROOT = Path(__file__).resolve().parent.parent / "experiments"
+LINEAR = ROOT / "p4_formation_linear.yaml"
+NONLINEAR = ROOT / "p4_formation_nonlinear.yaml"
+
+
+def variant(tmp_path: Path, old: str, new: str) -> tuple[Path, str]:
+    return config_variants.variant(LINEAR, tmp_path, old, new, "p4_variant.yaml")
+
+
+# configuration errors ----------------------------------------------------------------------------
+def test_runs_of_the_shipped_files():
+    lin = load_experiment(LINEAR)
+    assert [r.label for r in lin.study.runs()] == [
+        f"{c}-fuzzy" for c in ("1a", "2a", "3a", "4a", "1b", "2b", "3b", "4b")]
+    nl = load_experiment(NONLINEAR)
+    assert [r.case for r in nl.study.runs()] == ["1a", "3a", "1b", "3b"]
+    rd = load_experiment(ROOT / "p4_formation_random_dt.yaml")
+    assert [r.case for r in rd.study.runs()] == ["1a", "3a"]
+    assert rd.default_link.update_std_s == 0.5
+    el = load_experiment(ROOT / "p4_formation_elastic.yaml")
+    assert [r.label for r in el.study.runs()] == ["1a-elastic", "2a-elastic"]
+
+
+def test_unknown_tuning_key(tmp_path):
+    p, text = variant(tmp_path, "    nz_fraction: 0.1\n", "    nz_fractoin: 0.1\n")
+    expect_error(p, line_of(text, "nz_fractoin"), "tunings.a.nz_fractoin", "did you mean")
+
+
+def test_wrong_model(tmp_path):
+    p, text = variant(tmp_path, "F1: {role: follower, model: vehicle",
+                      "F1: {role: follower, model: epuck1")
+    expect_error(p, line_of(text, "model: epuck1"), "robots.F1.model", "vehicle")
+
+
+def test_update_time_not_a_whole_number_of_periods(tmp_path):
+    p, text = variant(tmp_path, "default: {update_s: 2.0}", "default: {update_s: 3.0}")
+    expect_error(p, line_of(text, "update_s: 3.0"), "bus.links.default.update_s",
+                 "whole number of periods")
+
+
+def test_unknown_tuning_in_a_case(tmp_path):
+    p, text = variant(tmp_path, "    tuning: b\n    leader: {motion: linear, x_m: 0.0, y_m: 0.0, "
+                      "vx_m_s: 1.75", "    tuning: c\n    leader: {motion: linear, x_m: 0.0, "
+                      "y_m: 0.0, vx_m_s: 1.75")
+    expect_error(p, line_of(text, "tuning: c"), "cases.1b.tuning", "not one of a, b")
+
+
+def test_leader_faster_than_vmax(tmp_path):
+    p, text = variant(tmp_path, "vx_m_s: 3.1, vy_m_s: 3.2}", "vx_m_s: 4.1, vy_m_s: 3.2}")
+    expect_error(p, line_of(text, "vx_m_s: 4.1"), "cases.3b.leader", "exceeds the tuning")
+
+
+def test_zero_desired_cr(tmp_path):
+    p, text = variant(tmp_path, "F2: {dr_des_m: -100.0, cr_des_m: -50.0}",
+                      "F2: {dr_des_m: -100.0, cr_des_m: 0}")
+    expect_error(p, line_of(text, "cr_des_m: 0}"), "formation.followers.F2.cr_des_m",
+                 "non-zero")
+
+
+def test_bad_motion_and_initial_in_robots(tmp_path):
+    p, text = variant(tmp_path, "{motion: linear, x_m: 0.0, y_m: 0.0, vx_m_s: 3.0",
+                      "{motion: circle, x_m: 0.0, y_m: 0.0, vx_m_s: 3.0")
+    expect_error(p, line_of(text, "motion: circle"), "cases.1a.leader.motion", "linear, sine")
+    p, text = variant(tmp_path, "L:  {role: leader,   model: vehicle, initial: {}}",
+                      "L:  {role: leader,   model: vehicle, initial: {x_m: 1.0}}")
+    expect_error(p, line_of(text, "initial: {x_m"), "robots.L.initial", "per case")
+
+
+def test_error_range_without_zero(tmp_path):
+    p, text = variant(tmp_path, "    e_dr_range_m: [-90.0, 1100.0]\n",
+                      "    e_dr_range_m: [5.0, 1100.0]\n")
+    expect_error(p, line_of(text, "[5.0, 1100.0]"), "tunings.a.e_dr_range_m", "contain 0")
+
+
+# the bus delivers the leader every Δt ------------------------------------------------------------
+SHORT = """
+only_cases: [1a, 4a]
+"""
+
+
+def _short(tmp_path: Path, period: str = "1.0", extra: str = "") -> Path:
+    text = LINEAR.read_text().replace("period_s: 2.0", f"period_s: {period}", 1)
+    text = text.replace("duration_s: 2400", "duration_s: 60", 1) + SHORT + extra
+    p = tmp_path / "p4_short.yaml"
+    p.write_text(text)
+    return p
+
+
+def _commands(folder: Path, robot: str) -> list[dict[str, str]]:
+    with (folder / "commands.csv").open() as fh:
+        return [r for r in csv.DictReader(fh) if r["robot"] == robot]
+
+
+@pytest.fixture(scope="module")
+def short_runs(tmp_path_factory):
+    base = tmp_path_factory.mktemp("p4short")
+    path = _short(base)
+    outs = [Runner(load_experiment(path), RunOptions(out=base / f"r{i}", progress=False)).run()
+            for i in range(2)]
+    rnd = base / "rnd"
+    rnd.mkdir()
+    rpath = _short(rnd, extra="").read_text().replace(
+        "default: {update_s: 2.0}", "default: {update_s: 2.0, update_std_s: 0.5}")
+    (rnd / "p4_rnd.yaml").write_text(rpath)
+    rout = Runner(load_experiment(rnd / "p4_rnd.yaml"),
+                  RunOptions(out=base / "rnd_out", progress=False)).run()
+    return base, outs, rout
+
+
+def test_leader_sample_changes_only_every_two_seconds(short_runs):
+    base, outs, _ = short_runs
+    assert outs[0]["status"] == "completed"
+    for robot in ("F1", "F2"):
+        rows = _commands(base / "r0" / "1a-fuzzy", robot)
+        assert len(rows) == 60
+        for r in rows:
+            k = int(r["tick"])
+            # period 1 s, Δt 2 s: at tick k the follower holds the leader's tick of the last
+            # update instant (even ticks), and recomputes only then
+            assert int(float(r["leader_tick"])) == k - k % 2, (robot, k)
+            assert float(r["updated"]) == (1.0 if k % 2 == 0 else 0.0)
+        # between updates the command is held
+        for a, b in zip(rows[0::2], rows[1::2], strict=False):
+            assert a["vx_cmd_m_s"] == b["vx_cmd_m_s"] and a["vy_cmd_m_s"] == b["vy_cmd_m_s"]
+
+
+def test_random_update_times_come_from_the_bus(short_runs):
+    base, _, rout = short_runs
+    rows = _commands(base / "rnd_out" / "1a-fuzzy", "F1")
+    ticks = np.array([float(r["leader_tick"]) for r in rows])
+    changes = np.flatnonzero(np.diff(ticks) != 0) + 1
+    gaps = np.diff(changes)
+    assert len(set(gaps.tolist())) > 1          # not every 2 s any more
+    assert 1.4 < gaps.mean() < 2.8
+    m = {r["case"]: r["metrics"] for r in rout["runs"]}
+    assert m["1a"]["F1_update_interval_mean_s"] != 2.0
+
+
+def test_short_runs_are_deterministic_and_rotation_invariant(short_runs):
+    base, outs, _ = short_runs
+    for label in ("1a-fuzzy", "4a-fuzzy"):
+        for table in ("states.csv", "commands.csv"):
+            assert (base / "r0" / label / table).read_bytes() == \
+                (base / "r1" / label / table).read_bytes()
+    assert outs[0]["runs"][0]["metrics"] == outs[1]["runs"][0]["metrics"]
+
+
+# end to end -------------------------------------------------------------------------------------
+def test_cli_runs_the_linear_file_and_every_check_passes(tmp_path):
+    out = tmp_path / "lin"
+    code = main(["run", str(LINEAR), "--out", str(out), "--no-progress"])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "completed"
+    assert len(summary["runs"]) == 8
+    assert all(c["passed"] for c in summary["checks"]), summary["checks"]
+    names = " ".join(c["name"] for c in summary["checks"])
+    assert "4a = 3a" in names and "4b = 3b" in names and "< 10 %" in names
+    m = {r["case"]: r["metrics"] for r in summary["runs"]}
+    for case, metrics in m.items():
+        for f in ("F1", "F2"):
+            assert metrics[f"{f}_dr_pct"] < 10 and metrics[f"{f}_cr_pct"] < 10, case
+            assert metrics[f"{f}_cmd_speed_max_m_s"] <= (10 if case.endswith("a") else 5) + 1e-9
+    for a, b in (("3a", "4a"), ("3b", "4b")):
+        for key in ("F1_dr_pct", "F1_cr_pct", "F2_dr_pct", "F2_cr_pct"):
+            assert m[a][key] == pytest.approx(m[b][key], abs=1e-6)
