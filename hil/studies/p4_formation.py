@@ -416,6 +416,9 @@ class P4Formation(Study):
                 if len(changes) > 1:
                     out[f"{f}_update_interval_mean_s"] = float(np.mean(np.diff(changes))
                                                                * self.period_s)
+            if "guard_scale" in cmd and len(cmd["guard_scale"]) > 0:
+                # how often the safety net had to trim the CR part (the Velocity FIS did not)
+                out[f"{f}_guard_acted"] = float(np.sum(np.asarray(cmd["guard_scale"]) < 1 - 1e-9))
             if "vx_cmd_m_s" in cmd and len(cmd["vx_cmd_m_s"]) > 0:
                 out[f"{f}_cmd_speed_max_m_s"] = float(np.max(np.hypot(cmd["vx_cmd_m_s"],
                                                                       cmd["vy_cmd_m_s"])))
@@ -481,6 +484,31 @@ class P4Formation(Study):
             fig.savefig(p, dpi=80)
             plt.close(fig)
             paths.append(p)
+        # Figs. 55-58: each follower's DR and CR position in the leader's frame over time
+        fig, axes = plt.subplots(2, len(self.followers), figsize=(5 * len(self.followers), 6),
+                                 squeeze=False, sharex=True)
+        for d in data:
+            for j, f in enumerate(self.followers):
+                cmd = d.commands.get(f, {})
+                if "e_dr_m" not in cmd:
+                    continue
+                des = self.followers[f]
+                axes[0][j].plot(cmd["t"], des.dr_des_m - np.asarray(cmd["e_dr_m"]),
+                                label=d.spec.label)
+                axes[1][j].plot(cmd["t"], des.cr_des_m - np.asarray(cmd["e_cr_m"]),
+                                label=d.spec.label)
+        for j, f in enumerate(self.followers):
+            axes[0][j].set_ylabel(f"{f} DR (m)")
+            axes[1][j].set_ylabel(f"{f} CR (m)")
+            axes[1][j].set_xlabel("time (s)")
+            axes[0][j].axhline(self.followers[f].dr_des_m, color="0.6", lw=0.8)
+            axes[1][j].axhline(self.followers[f].cr_des_m, color="0.6", lw=0.8)
+            axes[0][j].legend(fontsize=6)
+        fig.tight_layout()
+        p = folder / "p4_dr_cr_positions.png"
+        fig.savefig(p, dpi=80)
+        plt.close(fig)
+        paths.append(p)
         return paths
 
 
