@@ -211,3 +211,21 @@ def test_leader_frame_errors_and_invariance():
     b = formation_command(f, tuple(p), tuple(q), tuple(v))
     assert (b.e_dr_m, b.e_cr_m) == pytest.approx((a.e_dr_m, a.e_cr_m))
     assert np.allclose(R @ np.array([a.vx_m_s, a.vy_m_s]), [b.vx_m_s, b.vy_m_s], atol=1e-9)
+
+
+def test_shared_membership_fis_gives_the_engines_numbers():
+    """formation_p4 evaluates each input's sets once per call; the results equal the engine's."""
+    from hil.control.mamdani import MamdaniFIS
+
+    f = FormationFIS(TABLE11)
+    rng = np.random.default_rng(7)
+    for fis in (f.dr_fis, f.cr_fis, f.vel_fis):
+        ref = MamdaniFIS(list(fis.inputs.values()), fis.output, fis.rules,
+                         resolution=len(fis.universe))
+        kw = {}
+        for name, var in fis.inputs.items():
+            corners = [p for mf in var.sets.values() for p in mf.params]
+            kw[name] = np.concatenate([rng.uniform(var.lo - 10, var.hi + 10, 300),
+                                       np.resize(corners, 300)])
+        assert np.array_equal(ref.firing(**kw), fis.firing(**kw))
+        assert np.array_equal(ref(**kw), fis(**kw))

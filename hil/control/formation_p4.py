@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -143,9 +144,38 @@ def speed_sets(v_max: float, s_center: float, c_m: float = 2.0 / 3.0) \
 
 
 class _SharedMembershipFIS(MamdaniFIS):
-    """The engine with each input set's membership computed once per call (not once per rule):
-    the same numbers as ``MamdaniFIS.firing`` (product/min AND of the same memberships), about
-    five times faster for the 28- and 49-rule tables evaluated one sample at a time."""
+    """The engine with each input's set memberships computed once per call, all sets of a
+    variable at once (not once per rule): the same numbers as ``MamdaniFIS.firing`` (the
+    same triangle formula as ``MF``, the same product/min order), several times faster for
+    the 28- and 49-rule tables evaluated one sample at a time. Non-triangle sets fall back to
+    ``MF.__call__``."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._set_index = {vn: {sn: i for i, sn in enumerate(var.sets)}
+                           for vn, var in self.inputs.items()}
+        self._tri = {vn: np.array([mf.params for mf in var.sets.values()], dtype=float)
+                     if all(mf.kind == "tri" for mf in var.sets.values()) else None
+                     for vn, var in self.inputs.items()}
+        # per rule position: (variable, set indices over the rules)
+        self._rule_idx = [
+            [(vn, self._set_index[vn][sn]) for vn, sn in rule.when] for rule in self.rules]
+
+    def _memberships(self, name: str, x: Array) -> Array:
+        """(n_sets, n) memberships of ``x`` in every set of input ``name``."""
+        P = self._tri[name]
+        if P is None:
+            return np.stack([mf(x) for mf in self.inputs[name].sets.values()])
+        a, b, d = P[:, 0:1], P[:, 1:2], P[:, 2:3]
+        c = b
+        xx = x[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rise = np.where(b > a, (xx - a) / (b - a), 1.0)
+            fall = np.where(d > c, (d - xx) / (d - c), 1.0)
+        y = np.minimum(rise, fall)
+        y = np.where((xx < a) | (xx > d), 0.0, y)
+        y = np.where((xx >= b) & (xx <= c), 1.0, y)
+        return np.asarray(np.clip(y, 0.0, 1.0))
 
     def firing(self, **inputs: ArrayLike) -> Array:
         values = {}
@@ -155,13 +185,13 @@ class _SharedMembershipFIS(MamdaniFIS):
             values[name] = np.clip(np.atleast_1d(np.asarray(inputs[name], dtype=float)),
                                    var.lo, var.hi)
         n = max(v.shape[0] for v in values.values())
-        mu = {(vn, sn): np.broadcast_to(mf(values[vn]), (n,))
-              for vn, var in self.inputs.items() for sn, mf in var.sets.items()}
+        mu = {vn: np.broadcast_to(self._memberships(vn, v), (len(self.inputs[vn].sets), n))
+              for vn, v in values.items()}
         out = np.empty((len(self.rules), n))
-        for i, rule in enumerate(self.rules):
+        for i, terms in enumerate(self._rule_idx):
             degree = np.ones(n)
-            for var_name, set_name in rule.when:
-                m = mu[(var_name, set_name)]
+            for var_name, k in terms:
+                m = mu[var_name][k]
                 degree = degree * m if self.and_op == "prod" else np.minimum(degree, m)
             out[i] = degree * self._weights[i]
         return out
