@@ -175,6 +175,7 @@ def test_cli_runs_the_linear_file_and_every_check_passes(tmp_path):
     assert "4a = 3a" in names and "4b = 3b" in names and "< 10 %" in names
     m = {r["case"]: r["metrics"] for r in summary["runs"]}
     for case, metrics in m.items():
+        assert metrics["leader_path_error_max_m"] < 0.1, case   # the leader keeps to eq. 33-34
         for f in ("F1", "F2"):
             assert metrics[f"{f}_dr_pct"] < 10 and metrics[f"{f}_cr_pct"] < 10, case
             assert metrics[f"{f}_cmd_speed_max_m_s"] <= (10 if case.endswith("a") else 5) + 1e-9

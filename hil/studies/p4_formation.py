@@ -6,9 +6,10 @@ leader and followers, model ``vehicle`` (sim device ``vehicle+sim://``); initial
 case (``cases.<case>.leader`` / ``followers``), not in ``robots.<name>.initial``.
 
 Agents and the bus:
-- the leader follows its case's motion — linear: constant velocity (eqs. 33–34); sine:
-  L_x = b t + L_x(0), L_y = (a/ω) sin ωt + L_y(0) (eqs. 35–37) — by commanding the velocity
-  (b, a cos ωt) to its vehicle;
+- the leader follows its case's path — linear: constant velocity (eqs. 33–34); sine:
+  L_x = b t + L_x(0), L_y = (a/ω) sin ωt + L_y(0) (eqs. 35–37) — by commanding its vehicle
+  the chord velocity to the path point one period ahead (``leader_path_error_max_m``
+  reports how far its vehicle strays from the path);
 - a follower subscribes to its own state and the leader's. The leader's samples arrive as the
   bus link delivers them (``bus.links.default.update_s: 2.0`` = the thesis' Δt, held in
   between; ``update_std_s`` for the random Δt of Table 20). With ``recompute: on_update`` (the
@@ -368,7 +369,7 @@ class P4Formation(Study):
 
     def agents(self, run: RunSpec) -> list[AgentLogic]:
         case = self.cases[run.case]
-        out: list[AgentLogic] = [LeaderAgent(self.leader, case.leader)]
+        out: list[AgentLogic] = [LeaderAgent(self.leader, case.leader, self.period_s)]
         for f in self.followers:
             out.append(FollowerAgent(f, self.leader, self.fis(run.case, run.controller, f),
                                      self.recompute, self.guard))
@@ -376,7 +377,8 @@ class P4Formation(Study):
 
     def state_from_reading(self, robot: str, reading: Mapping[str, float],
                            previous: Mapping[str, float] | None, dt_s: float) -> dict[str, float]:
-        return dict(reading)   # the vehicle reports its own velocity
+        # the vehicle reports its own velocity; other pose sources get backward differences
+        return super().state_from_reading(robot, reading, previous, dt_s)
 
     # metrics -----------------------------------------------------------------------------
     def final_errors(self, data: RunData) -> dict[str, float]:
@@ -407,6 +409,13 @@ class P4Formation(Study):
 
     def metrics(self, data: RunData) -> dict[str, float]:
         out = self.final_errors(data)
+        lead = data.states[self.leader]
+        case = self.cases.get(data.spec.case)
+        if case is not None and len(lead["t"]) > 0:
+            # the leader's vehicle tracks the case's path through its own dynamics
+            ref = np.array([case.leader.position_m(float(t)) for t in lead["t"]])
+            dev = np.hypot(lead["x_m"] - ref[:, 0], lead["y_m"] - ref[:, 1])
+            out["leader_path_error_max_m"] = float(np.max(dev))
         for f in self.followers:
             cmd = data.commands.get(f, {})
             if "leader_tick" in cmd and len(cmd["leader_tick"]) > 0:
@@ -517,15 +526,26 @@ class P4Formation(Study):
 
 
 class LeaderAgent(AgentLogic):
-    """The leader: commands its case's velocity; no feedback."""
+    """The leader: follows its case's path P(t) (eqs. 33-36).
 
-    def __init__(self, robot: str, motion: LeaderMotion) -> None:
+    It commands the chord velocity (P(t + T) − p)/T from its own position p to where the path
+    is one period T later — on the path this is the secant of P, so a held command over the
+    period neither lags the sine (as holding Ṗ(t) would, ≈ 10 m over a run) nor drifts.
+    """
+
+    def __init__(self, robot: str, motion: LeaderMotion, period_s: float) -> None:
         super().__init__(robot, (robot,))
-        self.motion = motion
+        self.motion, self.period_s = motion, period_s
 
     def command(self, t_s: float, states: Mapping[str, State],
                 aux: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
-        vx, vy = self.motion.velocity_m_s(t_s)
+        own = states.get(self.robot)
+        nx, ny = self.motion.position_m(t_s + self.period_s)
+        if own is None or "x_m" not in own:
+            vx, vy = self.motion.velocity_m_s(t_s)
+        else:
+            vx = (nx - float(own["x_m"])) / self.period_s
+            vy = (ny - float(own["y_m"])) / self.period_s
         return {"vx_cmd_m_s": vx, "vy_cmd_m_s": vy}
 
 
