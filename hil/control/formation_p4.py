@@ -22,10 +22,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from hil.control.mamdani import MF, MamdaniFIS, Rule, Variable
 
@@ -143,60 +142,6 @@ def speed_sets(v_max: float, s_center: float, c_m: float = 2.0 / 3.0) \
             "PM": (s_center, m, v_max), "PH": (m, v_max, FAR)}
 
 
-class _SharedMembershipFIS(MamdaniFIS):
-    """The engine with each input's set memberships computed once per call, all sets of a
-    variable at once (not once per rule): the same numbers as ``MamdaniFIS.firing`` (the
-    same triangle formula as ``MF``, the same product/min order), several times faster for
-    the 28- and 49-rule tables evaluated one sample at a time. Non-triangle sets fall back to
-    ``MF.__call__``."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._set_index = {vn: {sn: i for i, sn in enumerate(var.sets)}
-                           for vn, var in self.inputs.items()}
-        self._tri = {vn: np.array([mf.params for mf in var.sets.values()], dtype=float)
-                     if all(mf.kind == "tri" for mf in var.sets.values()) else None
-                     for vn, var in self.inputs.items()}
-        # per rule position: (variable, set indices over the rules)
-        self._rule_idx = [
-            [(vn, self._set_index[vn][sn]) for vn, sn in rule.when] for rule in self.rules]
-
-    def _memberships(self, name: str, x: Array) -> Array:
-        """(n_sets, n) memberships of ``x`` in every set of input ``name``."""
-        P = self._tri[name]
-        if P is None:
-            return np.stack([mf(x) for mf in self.inputs[name].sets.values()])
-        a, b, d = P[:, 0:1], P[:, 1:2], P[:, 2:3]
-        c = b
-        xx = x[None, :]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rise = np.where(b > a, (xx - a) / (b - a), 1.0)
-            fall = np.where(d > c, (d - xx) / (d - c), 1.0)
-        y = np.minimum(rise, fall)
-        y = np.where((xx < a) | (xx > d), 0.0, y)
-        y = np.where((xx >= b) & (xx <= c), 1.0, y)
-        return np.asarray(np.clip(y, 0.0, 1.0))
-
-    def firing(self, **inputs: ArrayLike) -> Array:
-        values = {}
-        for name, var in self.inputs.items():
-            if name not in inputs:
-                raise ValueError(f"missing input '{name}'")
-            values[name] = np.clip(np.atleast_1d(np.asarray(inputs[name], dtype=float)),
-                                   var.lo, var.hi)
-        n = max(v.shape[0] for v in values.values())
-        mu = {vn: np.broadcast_to(self._memberships(vn, v), (len(self.inputs[vn].sets), n))
-              for vn, v in values.items()}
-        out = np.empty((len(self.rules), n))
-        for i, terms in enumerate(self._rule_idx):
-            degree = np.ones(n)
-            for var_name, k in terms:
-                m = mu[var_name][k]
-                degree = degree * m if self.and_op == "prod" else np.minimum(degree, m)
-            out[i] = degree * self._weights[i]
-        return out
-
-
 def _variable(name: str, lo: float, hi: float,
               sets: dict[str, tuple[float, float, float]]) -> Variable:
     return Variable(name, lo, hi, {k: MF("tri", v) for k, v in sets.items()})
@@ -280,14 +225,14 @@ class FormationFIS:
         v_fcr_in = _variable("v_fcr", t.v_min_m_s, t.v_max_m_s, vs)
         v_lim = _variable("v_fcr_lim", v_lo, v_hi, vs)
         res = t.resolution
-        self.dr_fis: MamdaniFIS = _SharedMembershipFIS(
+        self.dr_fis: MamdaniFIS = MamdaniFIS(
             [e_dr, speed], v_fdr_out,
             [Rule((("e_dr", e), ("v_leader", v)), o) for e, v, o in dr_rules(t.elastic)],
             resolution=res, **kw)
-        self.cr_fis: MamdaniFIS = _SharedMembershipFIS([e_cr], v_fcr_out,
+        self.cr_fis: MamdaniFIS = MamdaniFIS([e_cr], v_fcr_out,
                                  [Rule((("e_cr", e),), o) for e, o in CR_RULES],
                                  resolution=res, **kw)
-        self.vel_fis: MamdaniFIS = _SharedMembershipFIS(
+        self.vel_fis: MamdaniFIS = MamdaniFIS(
             [v_fdr_in, v_fcr_in], v_lim,
             [Rule((("v_fdr", d), ("v_fcr", c)), o) for d, c, o in VEL_RULES],
             resolution=res, **kw)

@@ -125,11 +125,16 @@ class MamdaniFIS:
             values[name] = np.clip(np.atleast_1d(np.asarray(inputs[name], dtype=float)),
                                    var.lo, var.hi)
         n = max(v.shape[0] for v in values.values())
+        memberships: dict[tuple[str, str], Array] = {}  # each set once per call, not per rule
         out = np.empty((len(self.rules), n))
         for i, rule in enumerate(self.rules):
             degree = np.ones(n)
-            for var_name, set_name in rule.when:
-                mu = self.inputs[var_name].sets[set_name](values[var_name])
+            for term in rule.when:
+                mu = memberships.get(term)
+                if mu is None:
+                    var_name, set_name = term
+                    mu = memberships[term] = self.inputs[var_name].sets[set_name](
+                        values[var_name])
                 degree = degree * mu if self.and_op == "prod" else np.minimum(degree, mu)
             out[i] = degree * self._weights[i]
         return out
