@@ -51,15 +51,22 @@ def _ask(url: str, request: bytes) -> bytes:
         os.close(fd)
 
 
-def test_p1_on_served_fakes_through_a_lab_file(served_fakes, tmp_path):
-    assert all(u.startswith("epuck:///dev/") for u in served_fakes)
+def _lab_files(tmp_path: Path, urls: list[str], duration_s: float) -> tuple[Path, Path]:
+    """A lab file naming the served fakes, and P1 shortened to ``duration_s`` on odometry."""
     lab = tmp_path / "lab.yaml"
     lab.write_text("robots:\n" + "".join(
         f"  {name}: {{device: '{url}'}}\n"
-        for name, url in zip(("F1", "F2", "F3", "L"), served_fakes, strict=True)))
+        for name, url in zip(("F1", "F2", "F3", "L"), urls, strict=True)))
     exp = tmp_path / "p1_lab.yaml"
     exp.write_text(f"extends: {ROOT / 'experiments' / 'p1_formation.yaml'}\n"
-                   "experiment: p1_lab\nduration_s: 1.0\npose_source: {kind: odometry}\n")
+                   f"experiment: p1_lab\nduration_s: {duration_s}\n"
+                   "pose_source: {kind: odometry}\n")
+    return lab, exp
+
+
+def test_p1_on_served_fakes_through_a_lab_file(served_fakes, tmp_path):
+    assert all(u.startswith("epuck:///dev/") for u in served_fakes)
+    lab, exp = _lab_files(tmp_path, served_fakes, 1.0)
     out = tmp_path / "out"
     code = main(["run", str(exp), "--backend", "hardware", "--lab", str(lab), "--out", str(out),
                  "--no-plots", "--no-progress"])
@@ -79,13 +86,7 @@ def test_p1_on_served_fakes_through_a_lab_file(served_fakes, tmp_path):
 
 
 def test_interrupting_a_lab_run_leaves_every_robot_stopped(served_fakes, tmp_path):
-    lab = tmp_path / "lab.yaml"
-    lab.write_text("robots:\n" + "".join(
-        f"  {name}: {{device: '{url}'}}\n"
-        for name, url in zip(("F1", "F2", "F3", "L"), served_fakes, strict=True)))
-    exp = tmp_path / "p1_lab.yaml"
-    exp.write_text(f"extends: {ROOT / 'experiments' / 'p1_formation.yaml'}\n"
-                   "experiment: p1_lab\nduration_s: 60\npose_source: {kind: odometry}\n")
+    lab, exp = _lab_files(tmp_path, served_fakes, 60)
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(exp), "--backend",
                              "hardware", "--lab", str(lab), "--out", str(out), "--no-plots"],
