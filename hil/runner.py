@@ -177,7 +177,14 @@ class Runner:
         specs = self.exp.study.runs()
         with self.interrupt.installed():
             for spec in specs:
-                outcome = self.run_one(spec)
+                try:
+                    outcome = self.run_one(spec)
+                except HilError as exc:
+                    # the error is the user's to read (one line); the folder says what happened
+                    outcomes.append(RunOutcome(spec, "failed", self.opts.out / spec.label,
+                                               detail=str(exc)))
+                    self._write_summary(outcomes, "failed")
+                    raise
                 outcomes.append(outcome)
                 self._write_summary(outcomes, "running", partial=True)
                 if outcome.status == "interrupted":

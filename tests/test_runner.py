@@ -89,3 +89,19 @@ def test_safety_stop_ends_the_run_safely(follow_yaml, tmp_path):
     with (tmp_path / "s" / "C1-P" / "events.csv").open() as fh:
         kinds = [row["kind"] for row in csv.DictReader(fh)]
     assert "safety_stop" in kinds and "fault" in kinds
+
+
+def test_a_device_that_cannot_open_fails_the_summary_not_a_traceback(follow_yaml, tmp_path):
+    import pytest
+
+    from hil.errors import HilError
+
+    runner = Runner(load_experiment(follow_yaml("sim: {device: 'nosuch+sim://'}\n")),
+                    RunOptions(out=tmp_path / "f", progress=False))
+    with pytest.raises(HilError, match="robot L: cannot open device 'nosuch\\+sim://'"):
+        runner.run()
+    summary = json.loads((tmp_path / "f" / "summary.json").read_text())
+    assert summary["status"] == "failed"
+    assert summary["runs"][0]["status"] == "failed"
+    assert any(not c["passed"] and "cannot open device" in c["detail"]
+               for c in summary["checks"])
