@@ -126,6 +126,25 @@ class Device(ABC):
         return {}
 
 
+class SimulatedDevice:
+    """Mixin of devices acting straight on a sim-backend plant: nothing to open or close."""
+
+    def _open(self) -> None:
+        pass
+
+    def _close(self) -> None:
+        pass
+
+    @staticmethod
+    def plant_from(url: DeviceURL, context: Mapping[str, Any], kinds: type | tuple[type, ...],
+                   what: str) -> Any:
+        """The ``plant=`` the runner passed, checked to be one of ``kinds``."""
+        plant = context.get("plant")
+        if not isinstance(plant, kinds):
+            raise ValueError(f"{url.raw}: {what}")
+        return plant
+
+
 class DiffDriveRobot(Device):
     """A two-wheeled robot commanded by wheel speeds.
 

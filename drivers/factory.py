@@ -5,7 +5,6 @@ Schemes (module:Class, imported lazily so a missing vendor library breaks only i
   linear+sim://             a simulated linear agent (paper P2's per-axis model)
   manipulator+sim://        a simulated mobile manipulator (paper P5: unicycle + 3-DOF arm)
   vehicle+sim://            a simulated turn-rate-limited vehicle (paper P4)
-  point+sim://              a simulated point moving at constant velocity (P4 leader selection)
   epuck:///dev/rfcomm0      e-puck over a serial device (Bluetooth rfcomm, USB, pty)
   epuck+tcp://HOST:PORT     e-puck over TCP (a serial bridge or the e-puck2 WiFi port 1000)
   epuck+fake://             a protocol-exact fake e-puck on a pty, backed by a plant
@@ -25,7 +24,6 @@ _REGISTRY: dict[str, str] = {
     "linear+sim": "drivers.sim_linear:SimLinearAgent",
     "manipulator+sim": "drivers.sim_manipulator:SimMobileManipulator",
     "vehicle+sim": "drivers.sim_vehicle:SimVehicle",
-    "point+sim": "drivers.sim_point:SimPoint",
     "epuck": "drivers.epuck:EPuckRobot",
     "epuck+tcp": "drivers.epuck:EPuckRobot",
     "epuck+wifi": "drivers.epuck:EPuckRobot",

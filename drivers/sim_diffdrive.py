@@ -8,11 +8,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from drivers.base import DeviceURL, DiffDriveRobot
+from drivers.base import DeviceURL, DiffDriveRobot, SimulatedDevice
 from sim_backends.diffdrive import DiffDrive
 
 
-class SimDiffDriveRobot(DiffDriveRobot):
+class SimDiffDriveRobot(SimulatedDevice, DiffDriveRobot):
     def __init__(self, name: str, plant: DiffDrive, max_wheel_rad_s: float | None = None) -> None:
         super().__init__(name)
         self.plant = plant
@@ -22,17 +22,11 @@ class SimDiffDriveRobot(DiffDriveRobot):
 
     @classmethod
     def from_url(cls, url: DeviceURL, *, name: str, **context: Any) -> SimDiffDriveRobot:
-        plant = context.get("plant")
-        if not isinstance(plant, DiffDrive):
-            raise ValueError(f"{url.raw}: a simulated robot needs a differential-drive plant")
+        plant = cls.plant_from(url, context, DiffDrive,
+                               "a simulated robot needs a differential-drive plant")
         lim = url.q_float("max_wheel_rad_s", plant.geometry.max_wheel_rad_s)
         return cls(name, plant, lim)
 
-    def _open(self) -> None:
-        pass
-
-    def _close(self) -> None:
-        pass
 
     def set_wheel_speeds_rad_s(self, left_rad_s: float, right_rad_s: float) -> tuple[float, float]:
         lim = self.max_wheel_rad_s

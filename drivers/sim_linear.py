@@ -14,13 +14,13 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from drivers.base import Device, DeviceURL
+from drivers.base import Device, DeviceURL, SimulatedDevice
 from sim_backends.linear_agent import LinearAgent
 
 _W_KEYS = (("wx_m_s", "wx_m_s2"), ("wy_m_s", "wy_m_s2"))
 
 
-class SimLinearAgent(Device):
+class SimLinearAgent(SimulatedDevice, Device):
     kind = "linear"
 
     def __init__(self, name: str, plant: LinearAgent, max_u: float = math.inf) -> None:
@@ -31,19 +31,13 @@ class SimLinearAgent(Device):
 
     @classmethod
     def from_url(cls, url: DeviceURL, *, name: str, **context: Any) -> SimLinearAgent:
-        plant = context.get("plant")
-        if not isinstance(plant, LinearAgent):
-            raise ValueError(f"{url.raw}: a simulated linear agent needs a LinearAgent plant")
+        plant = cls.plant_from(url, context, LinearAgent,
+                               "a simulated linear agent needs a LinearAgent plant")
         max_u = url.q_float("max_u", math.inf)
         if not max_u > 0:
             raise ValueError(f"{url.raw}: max_u must be > 0")
         return cls(name, plant, max_u)
 
-    def _open(self) -> None:
-        pass
-
-    def _close(self) -> None:
-        pass
 
     def stop(self) -> None:
         for axis in (0, 1):

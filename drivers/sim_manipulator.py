@@ -13,13 +13,13 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from drivers.base import Device, DeviceURL
+from drivers.base import Device, DeviceURL, SimulatedDevice
 from sim_backends.mobile_manipulator import MobileManipulator, VirtualLeader
 
 JOINT_KEYS = ("q1_rate_rad_s", "q2_rate_rad_s", "q3_rate_rad_s")
 
 
-class SimMobileManipulator(Device):
+class SimMobileManipulator(SimulatedDevice, Device):
     kind = "manipulator"
 
     def __init__(self, name: str, plant: MobileManipulator | VirtualLeader,
@@ -35,18 +35,12 @@ class SimMobileManipulator(Device):
 
     @classmethod
     def from_url(cls, url: DeviceURL, *, name: str, **context: Any) -> SimMobileManipulator:
-        plant = context.get("plant")
-        if not isinstance(plant, MobileManipulator | VirtualLeader):
-            raise ValueError(f"{url.raw}: a simulated manipulator needs a mobile-manipulator "
-                             "or virtual-leader plant")
+        plant = cls.plant_from(url, context, (MobileManipulator, VirtualLeader),
+                               "a simulated manipulator needs a mobile-manipulator or "
+                               "virtual-leader plant")
         return cls(name, plant, url.q_float("max_u_m_s", math.inf),
                    url.q_float("max_w_rad_s", math.inf))
 
-    def _open(self) -> None:
-        pass
-
-    def _close(self) -> None:
-        pass
 
     def stop(self) -> None:
         if isinstance(self.plant, MobileManipulator):

@@ -12,11 +12,11 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from drivers.base import Device, DeviceURL
+from drivers.base import Device, DeviceURL, SimulatedDevice
 from sim_backends.vehicle import Vehicle
 
 
-class SimVehicle(Device):
+class SimVehicle(SimulatedDevice, Device):
     kind = "vehicle"
 
     def __init__(self, name: str, plant: Vehicle, max_speed_m_s: float = math.inf) -> None:
@@ -27,19 +27,13 @@ class SimVehicle(Device):
 
     @classmethod
     def from_url(cls, url: DeviceURL, *, name: str, **context: Any) -> SimVehicle:
-        plant = context.get("plant")
-        if not isinstance(plant, Vehicle):
-            raise ValueError(f"{url.raw}: a simulated vehicle needs a Vehicle plant")
+        plant = cls.plant_from(url, context, Vehicle,
+                               "a simulated vehicle needs a Vehicle plant")
         vmax = url.q_float("max_speed_m_s", math.inf)
         if not vmax > 0:
             raise ValueError(f"{url.raw}: max_speed_m_s must be > 0")
         return cls(name, plant, vmax)
 
-    def _open(self) -> None:
-        pass
-
-    def _close(self) -> None:
-        pass
 
     def stop(self) -> None:
         # a vehicle cannot stop at once: command zero speed, the plant ramps down
