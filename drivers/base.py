@@ -167,14 +167,3 @@ class DiffDriveRobot(Device):
 
     def stop(self) -> None:
         self.set_wheel_speeds_rad_s(0.0, 0.0)
-
-
-class SafetyStop(Exception):  # noqa: N818 - a stop, not an error: the run ends safely
-    """Raised by a device that has put itself in a safe state (fault, limit switch, lost link).
-
-    The runner stops every device, records the event and ends the run as failed.
-    """
-
-    def __init__(self, device: str, reason: str):
-        self.device, self.reason = device, reason
-        super().__init__(f"{device}: {reason}")

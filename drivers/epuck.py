@@ -36,9 +36,9 @@ from typing import Any, TypeVar
 import serial
 
 from drivers import epuck_protocol as proto
-from drivers.base import DeviceURL, DiffDriveRobot, SafetyStop
+from drivers.base import DeviceURL, DiffDriveRobot
 from drivers.epuck_fake import FakeEPuck
-from hil.errors import DeviceError
+from drivers.errors import DeviceError, SafetyStop
 from sim_backends.diffdrive import EPUCK_GEOMETRY, MODELS, DiffDrive, geometry_for_model
 
 T = TypeVar("T")

@@ -13,7 +13,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import ClassVar
 
-from drivers.base import Device, SafetyStop
+from drivers.base import Device
+from drivers.errors import SafetyStop
 
 
 @dataclass(frozen=True)

@@ -36,8 +36,8 @@ from canopen import objectdictionary as od
 from canopen.profiles.p402 import State402
 
 from drivers.base import DeviceURL
+from drivers.errors import DeviceError
 from drivers.motion_card import AxisStatus, MotionCard, ScaraArm
-from hil.errors import DeviceError
 
 log = logging.getLogger(__name__)
 

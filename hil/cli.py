@@ -6,6 +6,7 @@ import argparse
 import importlib
 import sys
 
+from drivers.errors import DeviceError
 from hil.errors import HilError
 
 #: Modules that add their own subcommands with ``register(subparsers)``.
@@ -53,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code: int = args.func(args)
         return code
-    except HilError as exc:
+    except (HilError, DeviceError) as exc:
         print(f"hil: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -11,8 +11,9 @@ from types import FrameType
 
 from drivers.epuck import EPuckRobot
 from drivers.epuck_fake import FakeEPuck
+from drivers.errors import DeviceError
 from drivers.factory import open_device
-from hil.errors import DeviceError, HilError
+from hil.errors import HilError
 from sim_backends.diffdrive import DiffDrive, geometry_for_model
 
 #: Speed of the probe's wheel-spin check [steps/s] and its duration [s].

@@ -19,8 +19,8 @@ class ConfigError(HilError):
         super().__init__(": ".join(parts))
 
 
-class DeviceError(HilError):
-    """A device did not answer as expected: names the device (and byte, where one is at fault)."""
+class CameraError(HilError):
+    """A camera, video or image source cannot give frames: names the source."""
 
     def __init__(self, device: str, message: str):
         self.device = device

@@ -23,7 +23,8 @@ import numpy as np
 import yaml
 import zenoh
 
-from drivers.base import Device, SafetyStop
+from drivers.base import Device
+from drivers.errors import SafetyStop
 from drivers.factory import open_device
 from hil.bus import AgentPort, BusEndpoints, BusTimeoutError, RunBus, decode, zenoh_config
 from hil.clock import Clock, SimClock, WallClock

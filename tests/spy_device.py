@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from drivers.base import SafetyStop
+from drivers.errors import SafetyStop
 from drivers.sim_diffdrive import SimDiffDriveRobot
 
 LOG: dict[str, list[tuple[float, float]]] = {}

@@ -161,7 +161,7 @@ def test_bad_device_strings_are_one_line_errors():
                      ("epuck:///dev/x?sensors=sonar", "sensors")]:
         with pytest.raises(ValueError, match=msg):
             open_device(url, name="r", plant=DiffDrive(geometry_for_model("epuck1")))
-    from hil.errors import DeviceError
+    from drivers.errors import DeviceError
     with pytest.raises(DeviceError, match="no such device"):
         open_device("epuck:///dev/does-not-exist-42", name="r")
 
@@ -177,7 +177,7 @@ def test_wall_clock_fake_without_plant():
 
 def test_second_client_on_the_same_port_is_told_busy():
     from drivers.epuck_fake import FakeEPuck
-    from hil.errors import DeviceError
+    from drivers.errors import DeviceError
     with FakeEPuck(model="epuck1") as fake:
         first = open_device(fake.url, name="a")
         try:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from drivers import epuck_protocol as p
-from drivers.base import SafetyStop
 from drivers.epuck import EPuckRobot
+from drivers.errors import SafetyStop
 from drivers.factory import open_device
 from sim_backends.diffdrive import DiffDrive, geometry_for_model
 

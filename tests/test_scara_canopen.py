@@ -9,10 +9,10 @@ import can
 import pytest
 
 from drivers.base import DeviceURL
+from drivers.errors import DeviceError
 from drivers.factory import open_device
 from drivers.scara_canopen import CanopenScara
 from drivers.scara_drive_sim import SimulatedDrive, torque_scaling
-from hil.errors import DeviceError
 from sim_backends.scara import ScaraPlant
 
 Frame = tuple[int, str]

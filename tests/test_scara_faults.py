@@ -15,7 +15,7 @@ import time
 import can
 import pytest
 
-from drivers.base import SafetyStop
+from drivers.errors import SafetyStop
 from drivers.factory import open_device
 from sim_backends.scara import ScaraPlant
 

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from hil.errors import DeviceError
+from hil.errors import CameraError
 from vision.sources import CaptureSource, ImageFolderSource, VideoFileSource, open_source
 
 
@@ -42,7 +42,7 @@ def test_image_folder(tmp_path: Path) -> None:
     assert [f.t_s for f in got] == pytest.approx([0.0, 0.2, 0.4])
     assert got[0].image.shape == (48, 64, 3)
     (tmp_path / "empty").mkdir()
-    with pytest.raises(DeviceError, match="no images"):
+    with pytest.raises(CameraError, match="no images"):
         ImageFolderSource(tmp_path / "empty")
 
 
@@ -54,7 +54,7 @@ def test_video_file(tmp_path: Path) -> None:
         got = list(src)
     assert len(got) == 6
     assert [f.t_s for f in got] == pytest.approx([k / 20.0 for k in range(6)])
-    with pytest.raises(DeviceError, match="no such file"):
+    with pytest.raises(CameraError, match="no such file"):
         VideoFileSource(tmp_path / "missing.avi").open()
 
 
@@ -72,5 +72,5 @@ def test_capture_keeps_only_the_newest_frame(tmp_path: Path) -> None:
         assert second.t_s > first.t_s  # monotonic arrival stamps
         latest = src.latest()
         assert latest is not None and latest.index >= second.index
-    with pytest.raises(DeviceError, match="cannot open"):
+    with pytest.raises(CameraError, match="cannot open"):
         CaptureSource(str(tmp_path / "nothing.avi")).open()

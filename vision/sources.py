@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hil.errors import DeviceError
+from hil.errors import CameraError
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"}
 
@@ -82,7 +82,7 @@ class CaptureSource(FrameSource):
             return
         cap = cv2.VideoCapture(self.device)
         if not cap.isOpened():
-            raise DeviceError(self.name, "cannot open the camera")
+            raise CameraError(self.name, "cannot open the camera")
         cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
         if self.width:
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, self.width)
@@ -120,7 +120,7 @@ class CaptureSource(FrameSource):
             while self._latest is None or self._latest.index == self._returned:
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise DeviceError(self.name, f"no frame for {self.timeout_s:g} s")
+                    raise CameraError(self.name, f"no frame for {self.timeout_s:g} s")
                 self._cond.wait(left)
             frame = self._latest
             self._returned = frame.index
@@ -153,10 +153,10 @@ class VideoFileSource(FrameSource):
     def open(self) -> None:
         if self._cap is None:
             if not self.path.exists():
-                raise DeviceError(self.name, "no such file")
+                raise CameraError(self.name, "no such file")
             self._cap = cv2.VideoCapture(str(self.path))
             if not self._cap.isOpened():
-                raise DeviceError(self.name, "cannot decode this video")
+                raise CameraError(self.name, "cannot decode this video")
             self._fps = self._cap.get(cv2.CAP_PROP_FPS) or 0.0
 
     def read(self) -> Frame | None:
@@ -193,7 +193,7 @@ class ImageFolderSource(FrameSource):
             else:
                 self.paths = [folder]
         if not self.paths:
-            raise DeviceError(self.name, "no images (png, jpg, bmp, tif, pgm) found")
+            raise CameraError(self.name, "no images (png, jpg, bmp, tif, pgm) found")
         self.fps = fps
         self._index = 0
 
@@ -203,7 +203,7 @@ class ImageFolderSource(FrameSource):
         path = self.paths[self._index]
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if img is None:
-            raise DeviceError(str(path), "cannot read this image")
+            raise CameraError(str(path), "cannot read this image")
         if img.ndim == 3 and img.shape[2] == 4:
             img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
         frame = Frame(img, self._index / self.fps, self._index)
@@ -243,6 +243,6 @@ def open_source(spec: str, fps: float = 10.0) -> FrameSource:
     path = Path(spec)
     if path.is_dir() or path.suffix.lower() in IMAGE_SUFFIXES:
         if not path.exists():
-            raise DeviceError(spec, "no such file or folder")
+            raise CameraError(spec, "no such file or folder")
         return ImageFolderSource(path, fps=fps)
     return VideoFileSource(path)
