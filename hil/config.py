@@ -43,7 +43,7 @@ class Node:
 
     def _map(self) -> dict[Any, Node]:
         if not isinstance(self._children, dict):
-            raise self.error(f"expected a mapping, got {_kind(self.value)}")
+            raise self.error(f"expected a mapping, got {kind_of(self.value)}")
         return self._children
 
     def _child_path(self, key: Any) -> str:
@@ -51,6 +51,26 @@ class Node:
 
     def __contains__(self, key: object) -> bool:
         return isinstance(self._children, dict) and key in self._children
+
+    def child(self, key: Any) -> Node | None:
+        """The child at ``key`` (a mapping key or a list index), or None."""
+        if isinstance(self._children, dict):
+            return self._children.get(key)
+        if isinstance(self._children, list) and isinstance(key, int) \
+                and 0 <= key < len(self._children):
+            return self._children[key]
+        return None
+
+    def subset(self, keys: Collection[Any]) -> Node:
+        """This mapping with only ``keys`` (those present), keeping files and lines."""
+        children = {k: c for k, c in self._map().items() if k in keys}
+        return Node({k: c.value for k, c in children.items()}, file=self.file, line=self.line,
+                    path=self.path, children=children,
+                    key_lines={k: v for k, v in self._key_lines.items() if k in children})
+
+    def key_line(self, key: Any, default: int) -> int:
+        """The line where ``key`` of this mapping was written."""
+        return self._key_lines.get(key, default)
 
     def __getitem__(self, key: str) -> Node:
         children = self._map()
@@ -76,7 +96,7 @@ class Node:
 
     def __iter__(self) -> Iterator[Node]:
         if not isinstance(self._children, list):
-            raise self.error(f"expected a list, got {_kind(self.value)}")
+            raise self.error(f"expected a list, got {kind_of(self.value)}")
         return iter(self._children)
 
     def __bool__(self) -> bool:
@@ -102,21 +122,21 @@ class Node:
     # typed reads -------------------------------------------------------------------------
     def as_str(self, choices: Collection[str] | None = None) -> str:
         if not isinstance(self.value, str):
-            raise self.error(f"expected a string, got {_kind(self.value)}")
+            raise self.error(f"expected a string, got {kind_of(self.value)}")
         if choices is not None and self.value not in choices:
             raise self.error(f"'{self.value}' is not one of {', '.join(sorted(choices))}")
         return self.value
 
     def as_bool(self) -> bool:
         if not isinstance(self.value, bool):
-            raise self.error(f"expected true or false, got {_kind(self.value)}")
+            raise self.error(f"expected true or false, got {kind_of(self.value)}")
         return self.value
 
     def as_float(self, *, min: float | None = None, max: float | None = None,
                  positive: bool = False) -> float:
         v = self.value
         if isinstance(v, bool) or not isinstance(v, int | float):
-            raise self.error(f"expected a number, got {_kind(v)}")
+            raise self.error(f"expected a number, got {kind_of(v)}")
         v = float(v)
         if not math.isfinite(v):
             raise self.error("expected a finite number")
@@ -131,7 +151,7 @@ class Node:
     def as_int(self, *, min: int | None = None, max: int | None = None) -> int:
         v = self.value
         if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(f"expected an integer, got {_kind(v)}")
+            raise self.error(f"expected an integer, got {kind_of(v)}")
         if min is not None and v < min:
             raise self.error(f"must be >= {min}, got {v}")
         if max is not None and v > max:
@@ -153,7 +173,8 @@ class Node:
         return self.value
 
 
-def _kind(value: Any) -> str:
+def kind_of(value: Any) -> str:
+    """How a value reads in an error message: 'a string ('x')', 'a list', …."""
     if value is None:
         return "nothing (null)"
     if isinstance(value, bool):

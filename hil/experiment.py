@@ -1,63 +1,149 @@
-"""The generic part of an experiment file; the study reads the rest (its ``sections``).
+"""The generic part of an experiment file (``Header``); the study's ``Config`` reads the rest.
 
 Generic keys: experiment, study, description, extends, period_s, duration_s, seed, pose_source,
 sim, robots, bus. ``extends: base.yaml`` deep-merges this file over the base (mappings merge,
-everything else replaces), keeping each value's own file and line for error messages.
+everything else replaces), keeping each value's own file and line for error messages. The
+whole file is validated once, the study's sections by the study's own model, typed.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from pydantic import ValidationInfo, create_model, field_validator
 
 from hil.bus import BusEndpoints, free_port
 from hil.config import Node, load_file
 from hil.errors import ConfigError
+from hil.pose_sources import check_pose_source
+from hil.schema import Field, Section, parse
 from hil.studies import get_study, study_names
-from hil.studies.base import RobotSpec, Study
+from hil.studies.base import LinkSpec, RobotSpec, Setup, Study
 
-GENERIC_KEYS = ("experiment", "study", "description", "extends", "period_s", "duration_s", "seed",
-                "pose_source", "sim", "robots", "bus")
-ROBOT_KEYS = ("role", "model", "initial", "sim_device")
-LINK_KEYS = ("delay_s", "jitter_s", "drop", "update_s", "update_std_s")
+MAX_TICKS = 10_000_000
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,99}$")
 
 
-@dataclass(frozen=True)
-class LinkSpec:
-    """How a bus link delivers samples: fixed delay [s], uniform jitter [s], drop probability,
-    and update instants every ``N(update_s, update_std_s)`` seconds (0: every sample)."""
+class LinkSection(Section):
+    """``bus.links.<SRC->DST | default>``: how the bus delivers one robot's samples to another."""
 
-    delay_s: float = 0.0
-    jitter_s: float = 0.0
-    drop: float = 0.0
-    update_s: float = 0.0
-    update_std_s: float = 0.0
+    delay_s: float = Field(0.0, ge=0, description="fixed delay added to every sample [s]")
+    jitter_s: float = Field(0.0, ge=0, description="uniform extra delay in [0, jitter_s] [s]")
+    drop: float = Field(0.0, ge=0, le=1, description="probability that a sample is lost")
+    update_s: float = Field(0.0, ge=0, description="mean time between updates the link lets "
+                            "through, sample-and-hold between them (0: every sample) [s]")
+    update_std_s: float = Field(0.0, ge=0, description="standard deviation of the time between "
+                                "updates [s]")
+
+    @field_validator("update_std_s")
+    @classmethod
+    def _needs_mean(cls, value: float, info: ValidationInfo) -> float:
+        if value > 0 and not info.data.get("update_s"):
+            raise ValueError("update_std_s needs update_s (the mean time between updates)")
+        return value
+
+
+class BusSection(Section):
+    links: dict[str, LinkSection] = Field(default_factory=dict, description=(
+        "per-link delivery, keyed 'SRC->DST' (two robots of the file) or 'default'"))
+
+
+class SimSection(Section):
+    device: str = Field("diffdrive+sim://", description=(
+        "device string of every robot on the sim backend; {model} and {name} are replaced"))
+
+
+class Header(Section):
+    """The generic keys of every experiment file."""
+
+    experiment: str = Field(description="the experiment's name: names the result folder and "
+                            "the run's bus keys (letters, digits, '_', '-', '.')")
+    study: str = Field(description="the paper module that reads the other sections")
+    description: str = Field("", description="free text, printed with the results")
+    extends: str | None = Field(None, description="a base experiment file this one is merged "
+                                "over (mappings merge, everything else replaces)")
+    period_s: float = Field(gt=0, description="control period of the loop [s]")
+    duration_s: float = Field(gt=0, description="length of every run [s]")
+    seed: int = Field(0, ge=0, description="seed of every random stream of the run")
+    pose_source: dict[str, Any] = Field(
+        default_factory=lambda: {"kind": "truth"},
+        description="where robot states come from: {kind: truth|camera|device|odometry, ...}")
+    sim: SimSection = Field(default_factory=SimSection, description="the simulated backend")
+    robots: dict[str, Any] = Field(description="the robots, by name (see the study's robot keys)")
+    bus: BusSection = Field(default_factory=BusSection, description="the Zenoh bus's links")
+
+    @field_validator("experiment")
+    @classmethod
+    def _safe_name(cls, value: str) -> str:
+        if not _SAFE_NAME.match(value) or ".." in value:
+            raise ValueError(f"'{value}' is not a safe name: use letters, digits, '_', '-', '.' "
+                             "(it names a folder and a Zenoh key)")
+        return value
+
+    @field_validator("duration_s")
+    @classmethod
+    def _whole_run(cls, value: float, info: ValidationInfo) -> float:
+        period = info.data.get("period_s")
+        if period is None:
+            return value
+        if value < period:
+            raise ValueError(f"shorter than one period ({period:g} s)")
+        ticks = value / period
+        if ticks > MAX_TICKS:
+            raise ValueError(f"{value:g} s at period_s {period:g} s would give {ticks:.3g} "
+                             f"ticks (at most {MAX_TICKS:,})")
+        return value
+
+    @field_validator("robots")
+    @classmethod
+    def _robot_names(cls, value: dict[str, Any]) -> dict[str, Any]:
+        if not value:
+            raise ValueError("expected a mapping of robot names to their settings")
+        for name in value:
+            if not name.isidentifier():
+                raise ValueError(f"robot name '{name}': names are identifiers (letters, "
+                                 "digits, _)")
+        return value
 
 
 @dataclass
 class Experiment:
     name: str
-    study: Study
+    study: Study[Any]
     path: Path
     doc: Node
-    period_s: float
-    duration_s: float
-    seed: int
-    robots: dict[str, RobotSpec]
+    setup: Setup
     pose_source: Node
     sim_device: dict[str, str]
-    links: dict[tuple[str, str], LinkSpec] = field(default_factory=dict)
-    default_link: LinkSpec = field(default_factory=LinkSpec)
     description: str = ""
+
+    # the generic values every part of the runner reads
+    @property
+    def period_s(self) -> float:
+        return self.setup.period_s
+
+    @property
+    def duration_s(self) -> float:
+        return self.setup.duration_s
+
+    @property
+    def seed(self) -> int:
+        return self.setup.seed
+
+    @property
+    def robots(self) -> Mapping[str, RobotSpec]:
+        return self.setup.robots
 
     @property
     def ticks(self) -> int:
-        return int(round(self.duration_s / self.period_s))
+        return self.setup.ticks
 
     def link(self, src: str, dst: str) -> LinkSpec:
-        return self.links.get((src, dst), self.default_link)
+        return self.setup.link(src, dst)
 
 
 def _merge(base: Node, over: Node) -> Node:
@@ -87,21 +173,40 @@ def _load_with_extends(path: Path, seen: tuple[Path, ...] = ()) -> Node:
     return _merge(_load_with_extends(base_path, seen + (path.resolve(),)), doc)
 
 
-def _link_spec(node: Node) -> LinkSpec:
-    node.check_keys(LINK_KEYS)
-    get = node.get
-    delay = get("delay_s")
-    jitter = get("jitter_s")
-    drop = get("drop")
-    update = get("update_s")
-    update_std = get("update_std_s")
-    if update_std is not None and update is None:
-        raise update_std.error("update_std_s needs update_s (the mean time between updates)")
-    return LinkSpec(delay_s=delay.as_float(min=0) if delay else 0.0,
-                    jitter_s=jitter.as_float(min=0) if jitter else 0.0,
-                    drop=drop.as_float(min=0, max=1) if drop else 0.0,
-                    update_s=update.as_float(min=0) if update else 0.0,
-                    update_std_s=update_std.as_float(min=0) if update_std else 0.0)
+def _section_names(study: type[Study[Any]]) -> tuple[str, ...]:
+    legacy = study.__dict__.get("sections")
+    if isinstance(legacy, tuple):  # TRANSITION: a study not yet on typed sections
+        return legacy
+    return study.sections()
+
+
+def _file_model(study: type[Study[Any]]) -> type[Header]:
+    """The whole file's model: the generic header, the study's robots and its sections."""
+    robot: Any = study.Robot
+    fields: dict[str, Any] = {
+        "robots": (dict[str, robot], Field(description="the robots, by name"))}
+    for name in _section_names(study):
+        fields[name] = (Any, None)  # validated by the study's own Config, below
+    model: type[Header] = create_model(f"{study.__name__}File", __base__=Header, **fields)
+    return model
+
+
+def _links(doc: Node, header: Header, robots: Mapping[str, RobotSpec]) -> tuple[
+        dict[tuple[str, str], LinkSpec], LinkSpec]:
+    links: dict[tuple[str, str], LinkSpec] = {}
+    default = LinkSpec()
+    for key, section in header.bus.links.items():
+        spec = LinkSpec(**section.model_dump())
+        if key == "default":
+            default = spec
+            continue
+        src, sep, dst = str(key).partition("->")
+        src, dst = src.strip(), dst.strip()
+        if not sep or src not in robots or dst not in robots:
+            raise doc["bus"]["links"][key].error(
+                "a link is named 'SRC->DST' with two robots of the file, or 'default'")
+        links[(src, dst)] = spec
+    return links, default
 
 
 def load_experiment(path: str | Path) -> Experiment:
@@ -113,72 +218,30 @@ def load_experiment(path: str | Path) -> Experiment:
     if name not in study_names():
         raise study_node.error(f"unknown study '{name}'; known: {', '.join(study_names())}")
     study = get_study(name)
-    doc.check_keys(set(GENERIC_KEYS) | set(study.sections),
-                   required=("experiment", "study", "period_s", "duration_s", "robots"))
-    period = doc["period_s"].as_float(positive=True)
-    duration = doc["duration_s"].as_float(positive=True)
-    if duration < period:
-        raise doc["duration_s"].error(f"shorter than one period ({period:g} s)")
-    seed_node = doc.get("seed")
-    seed = seed_node.as_int(min=0) if seed_node else 0
-
-    robots: dict[str, RobotSpec] = {}
-    robots_node = doc["robots"]
-    if not robots_node.is_map() or len(robots_node) == 0:
-        raise robots_node.error("expected a mapping of robot names to their settings")
-    for rname, rnode in robots_node.items():
-        if not isinstance(rname, str) or not rname.isidentifier():
-            raise rnode.error("robot names must be identifiers (letters, digits, _)")
-        if not rnode.is_map():
-            raise rnode.error("expected a mapping with role, model, initial")
-        extra = {k: v.plain() for k, v in rnode.items() if k not in ROBOT_KEYS}
-        initial_node = rnode["initial"]
-        initial = {str(k): v.as_float() for k, v in initial_node.items()}
-        robots[rname] = RobotSpec(name=rname, role=rnode["role"].as_str(),
-                                  model=rnode["model"].as_str(), initial=initial, options=extra)
-
-    sim_node = doc.get("sim")
-    template = "diffdrive+sim://"
-    if sim_node is not None:
-        sim_node.check_keys(("device",))
-        dev = sim_node.get("device")
-        template = dev.as_str() if dev else template
-    sim_device: dict[str, str] = {}
-    for rname, rnode in robots_node.items():
-        override = rnode.get("sim_device")
-        tmpl = override.as_str() if override else template
-        sim_device[rname] = tmpl.replace("{model}", robots[rname].model).replace("{name}", rname)
-
-    links: dict[tuple[str, str], LinkSpec] = {}
-    default_link = LinkSpec()
-    bus_node = doc.get("bus")
-    if bus_node is not None:
-        bus_node.check_keys(("links",))
-        links_node = bus_node.get("links")
-        if links_node is not None:
-            for key, lnode in links_node.items():
-                if key == "default":
-                    default_link = _link_spec(lnode)
-                    continue
-                src, sep, dst = str(key).partition("->")
-                src, dst = src.strip(), dst.strip()
-                if not sep or src not in robots or dst not in robots:
-                    raise lnode.error("a link is named 'SRC->DST' with two robots of the file, "
-                                      "or 'default'")
-                links[(src, dst)] = _link_spec(lnode)
-
+    header = parse(doc, _file_model(type(study)))
+    robots = {rname: RobotSpec(name=rname, role=r.role, model=r.model, initial=dict(r.initial))
+              for rname, r in header.robots.items()}
+    links, default_link = _links(doc, header, robots)
+    setup = Setup(name=header.experiment, period_s=header.period_s,
+                  duration_s=header.duration_s, seed=header.seed, robots=robots,
+                  base_dir=p.parent, links=links, default_link=default_link)
+    sim_device = {}
+    for rname, r in header.robots.items():
+        template = r.sim_device or header.sim.device
+        sim_device[rname] = template.replace("{model}", r.model).replace("{name}", rname)
     pose_node = doc.get("pose_source", {"kind": "truth"})
     assert pose_node is not None
-    if not pose_node.is_map():
-        raise pose_node.error("expected a mapping with 'kind: truth|camera|device|odometry'")
-    pose_node["kind"].as_str(("truth", "camera", "device", "odometry"))
-
-    desc = doc.get("description")
-    study.configure(doc, robots)
-    return Experiment(name=doc["experiment"].as_str(), study=study, path=p, doc=doc,
-                      period_s=period, duration_s=duration, seed=seed, robots=robots,
-                      pose_source=pose_node, sim_device=sim_device, links=links,
-                      default_link=default_link, description=desc.as_str() if desc else "")
+    check_pose_source(pose_node)
+    if isinstance(type(study).__dict__.get("sections"), tuple):  # TRANSITION
+        study.setup = setup
+        study.configure(doc, robots)  # type: ignore[arg-type]
+    else:
+        sections = doc.subset(type(study).sections())
+        config = parse(sections, type(study).Config, context={"setup": setup})
+        study.configure(config, setup)
+    return Experiment(name=header.experiment, study=study, path=p, doc=doc, setup=setup,
+                      pose_source=pose_node, sim_device=sim_device,
+                      description=header.description)
 
 
 def read_bus_endpoints(node: Node) -> BusEndpoints:

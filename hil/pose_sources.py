@@ -76,6 +76,16 @@ class OdometryPoseSource(PoseSource):
         return out
 
 
+POSE_KINDS = ("truth", "camera", "device", "odometry")
+
+
+def check_pose_source(node: Node) -> None:
+    """``pose_source`` names a known kind."""
+    if not node.is_map():
+        raise node.error("expected a mapping with 'kind: truth|camera|device|odometry'")
+    node["kind"].as_str(POSE_KINDS)
+
+
 def make_pose_source(spec: Node, *, backend: str, world: World | None,
                      devices: Mapping[str, Device], robots: Mapping[str, RobotSpec],
                      lab: Node | None, base_dir: Path, study: Study) -> PoseSource:
@@ -88,7 +98,8 @@ def make_pose_source(spec: Node, *, backend: str, world: World | None,
     if kind == "device":
         return DevicePoseSource(devices)
     if kind == "odometry":
-        return OdometryPoseSource(devices, {n: study.initial_pose(n) for n in devices})
+        initial = {n: study.initial_pose(n) for n in devices}
+        return OdometryPoseSource(devices, {n: p for n, p in initial.items() if p is not None})
     from vision.in_loop import make_pose_source as make_camera
 
     return make_camera(spec, backend=backend, world=world, robots=robots, lab=lab,

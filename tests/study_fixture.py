@@ -3,12 +3,12 @@ speed from the leader's x as delivered by the bus. Every agent records what it r
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from hil.studies.base import AgentLogic, Check, RobotSpec, RunData, RunResult, RunSpec, Study
+from hil.schema import Section
+from hil.studies.base import AgentLogic, Check, RunData, RunResult, RunSpec, Setup, Study
 from sim_backends.base import World
 from sim_backends.diffdrive import DiffDrive, geometry_for_model
 
@@ -16,6 +16,8 @@ RECEIVED: list[dict[str, Any]] = []
 
 
 class Leader(AgentLogic):
+    command_keys = ("wheel_left_rad_s", "wheel_right_rad_s")
+
     def __init__(self, name: str, speed_rad_s: float) -> None:
         super().__init__(name, (name,))
         self.speed = speed_rad_s
@@ -25,6 +27,8 @@ class Leader(AgentLogic):
 
 
 class Follower(AgentLogic):
+    command_keys = ("wheel_left_rad_s", "wheel_right_rad_s")
+
     def __init__(self, name: str, leader: str, gain: float) -> None:
         super().__init__(name, (name, leader))
         self.leader, self.gain = leader, gain
@@ -39,19 +43,26 @@ class Follower(AgentLogic):
         return {"wheel_left_rad_s": w, "wheel_right_rad_s": w, "err_m": err}
 
 
-class FollowStudy(Study):
-    name = "follow_fixture"
-    sections = ("follow",)
+class FollowSection(Section):
+    gain: float
+    speed_rad_s: float = 1.0
+    controllers: list[str] = ["P"]
 
-    def configure(self, doc, robots: Mapping[str, RobotSpec]) -> None:
-        node = doc["follow"]
-        node.check_keys(("gain", "speed_rad_s", "controllers"), required=("gain",))
-        self.gain = node["gain"].as_float()
-        sp = node.get("speed_rad_s")
-        self.speed = sp.as_float() if sp else 1.0
-        ctl = node.get("controllers")
-        self.controllers = [c.as_str() for c in ctl] if ctl else ["P"]
-        self.robots = dict(robots)
+
+class FollowConfig(Section):
+    follow: FollowSection
+
+
+class FollowStudy(Study[FollowConfig]):
+    name = "follow_fixture"
+    Config = FollowConfig
+
+    def configure(self, config: FollowConfig, setup: Setup) -> None:
+        super().configure(config, setup)
+        self.gain = config.follow.gain
+        self.speed = config.follow.speed_rad_s
+        self.controllers = config.follow.controllers
+        self.robots = dict(setup.robots)
 
     def runs(self):
         return [RunSpec("C1", c) for c in self.controllers]

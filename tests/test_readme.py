@@ -28,3 +28,9 @@ def test_main_command_names_existing_experiment_files():
     main, _ = _commands()
     for path in re.findall(r"experiments/\S+\.yaml", main):
         assert (ROOT / path).is_file(), path
+
+
+def main_command_experiments() -> list[str]:
+    """The experiment files the README's main command runs, in order."""
+    main, _ = _commands()
+    return re.findall(r"experiments/\S+\.yaml", main)

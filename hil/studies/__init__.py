@@ -16,6 +16,7 @@ _REGISTRY: dict[str, str] = {
     "p4_leader_selection": "hil.studies.p4_leader_selection:P4LeaderSelection",
     "p4_formation": "hil.studies.p4_formation:P4Formation",
     "p5_containment": "hil.studies.p5_containment:P5Containment",
+    "example_follow": "hil.studies.example:ExampleFollow",
 }
 
 

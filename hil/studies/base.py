@@ -14,14 +14,17 @@ from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, TypeVar
 
 import numpy as np
+from pydantic import ValidationInfo
 
-from hil.config import Node
+from hil.schema import Field, Section
 
 if TYPE_CHECKING:
     from sim_backends.base import World
+
+C = TypeVar("C", bound=Section)
 
 #: A robot's state as it crosses the bus: ``t_s``, ``tick`` and named quantities with units.
 State = Mapping[str, float]
@@ -76,7 +79,61 @@ class RobotSpec:
     role: str
     model: str
     initial: Mapping[str, float]
-    options: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """How a bus link delivers samples: fixed delay [s], uniform jitter [s], drop probability,
+    and update instants every ``N(update_s, update_std_s)`` seconds (0: every sample)."""
+
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    drop: float = 0.0
+    update_s: float = 0.0
+    update_std_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Setup:
+    """The generic part of an experiment, validated, as a study sees it."""
+
+    name: str
+    period_s: float
+    duration_s: float
+    seed: int
+    robots: Mapping[str, RobotSpec]
+    #: The experiment file's folder: relative paths in a study's sections start here.
+    base_dir: Path = Path(".")
+    links: Mapping[tuple[str, str], LinkSpec] = field(default_factory=dict)
+    default_link: LinkSpec = LinkSpec()
+
+    @property
+    def ticks(self) -> int:
+        return int(round(self.duration_s / self.period_s))
+
+    def link(self, src: str, dst: str) -> LinkSpec:
+        return self.links.get((src, dst), self.default_link)
+
+
+class RobotSection(Section):
+    """``robots.<name>``: what every study reads. A study narrows ``model`` and ``initial`` by
+    subclassing this as its ``Robot``."""
+
+    role: str = Field(description="the robot's part in the experiment (leader, follower, …)")
+    model: str = Field(description="the plant/geometry model (e.g. epuck1, linear, scara)")
+    initial: dict[str, float] = Field(
+        description="initial state, quantities with units (x_m, y_m, theta_rad, q1_rad, …)")
+    sim_device: str | None = Field(
+        None, description="device string on the sim backend, overriding sim.device")
+
+
+def setup_of(info: ValidationInfo) -> Setup:
+    """The experiment's ``Setup`` inside a pydantic validator of a study's section."""
+    context = info.context or {}
+    setup = context.get("setup")
+    if not isinstance(setup, Setup):
+        raise TypeError("a study section is validated with context={'setup': Setup}")
+    return setup
 
 
 class AgentLogic(ABC):
@@ -84,7 +141,11 @@ class AgentLogic(ABC):
 
     ``state_inputs`` lists the robots whose states it subscribes to (its own first, then its
     neighbours in the graph); it must compute only from what the bus delivered.
+    ``command_keys`` names the actuator quantities every command carries; the runner checks
+    them against the robot's device before anything moves (other keys are diagnostics).
     """
+
+    command_keys: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, robot: str, state_inputs: tuple[str, ...],
                  aux_inputs: tuple[str, ...] = ()) -> None:
@@ -102,16 +163,38 @@ class AgentLogic(ABC):
         """Phase 2: the command as named quantities (actuator keys plus diagnostics)."""
 
 
-class Study(ABC):
-    """A paper: reads its sections of the experiment file, builds runs, agents and metrics."""
+class Study(ABC, Generic[C]):
+    """A paper, as the runner sees it: typed sections in, runs, agents, plants, scores out.
 
-    name: str = ""
-    #: Top-level experiment keys this study reads (besides the runner's generic ones).
-    sections: tuple[str, ...] = ()
+    A study is a small package (``config``, ``agents``, ``scoring``, ``plots``; see
+    ``hil/studies/example`` to copy). The runner calls, in order: ``configure`` once, then for
+    each of ``runs()``: ``build_world`` (sim backend), ``agents``, per tick
+    ``state_from_reading``, after the run ``metrics`` and ``paper_values``; at the end
+    ``checks`` over every run and ``plots``.
+    """
 
-    @abstractmethod
-    def configure(self, doc: Node, robots: Mapping[str, RobotSpec]) -> None:
-        """Read and validate the study's sections; raise ``ConfigError`` on bad input."""
+    #: The name experiment files give as ``study:``.
+    name: ClassVar[str] = ""
+    #: The study's own top-level sections: one field per section key.
+    Config: ClassVar[type[Section]]
+    #: The model of each ``robots.<name>`` entry.
+    Robot: ClassVar[type[RobotSection]] = RobotSection
+
+    config: C
+    setup: Setup
+
+    @classmethod
+    def sections(cls) -> tuple[str, ...]:
+        """Top-level experiment keys this study reads (besides the runner's generic ones)."""
+        return tuple(cls.Config.model_fields)
+
+    def configure(self, config: C, setup: Setup) -> None:
+        """Receive the validated sections and the generic setup; derive what the runs need.
+
+        Raise ``ConfigError`` (or ``ValueError`` inside a validator) on a combination the
+        types cannot express.
+        """
+        self.config, self.setup = config, setup
 
     @abstractmethod
     def runs(self) -> list[RunSpec]:
@@ -125,12 +208,13 @@ class Study(ABC):
     def agents(self, run: RunSpec) -> list[AgentLogic]:
         """Fresh agents (fresh adaptive state) for ``run``."""
 
-    def initial_pose(self, robot: str) -> tuple[float, float, float]:
-        """Where ``robot``'s centre starts [m, m, rad; table frame] (dead reckoning starts here).
-
-        Default: ``initial: {x_m, y_m, theta_rad}`` of the experiment file.
-        """
-        raise NotImplementedError(f"study {self.name} gives no initial pose for {robot}")
+    def initial_pose(self, robot: str) -> tuple[float, float, float] | None:
+        """Where ``robot``'s centre starts [m, m, rad; table frame], for dead reckoning; None
+        when the robot is not a planar one (odometry is then refused before the run)."""
+        init = self.setup.robots[robot].initial
+        if "x_m" in init and "y_m" in init:
+            return init["x_m"], init["y_m"], init.get("theta_rad", 0.0)
+        return None
 
     def state_from_reading(self, robot: str, reading: Mapping[str, float],
                            previous: Mapping[str, float] | None, dt_s: float) -> dict[str, float]:
@@ -143,7 +227,7 @@ class Study(ABC):
 
     @abstractmethod
     def metrics(self, data: RunData) -> dict[str, float]:
-        """The paper's metrics computed from the recorded tables."""
+        """The paper's metrics computed from the recorded tables (NaN where undefined)."""
 
     @abstractmethod
     def paper_values(self, run: RunSpec) -> dict[str, float]:
@@ -151,7 +235,7 @@ class Study(ABC):
 
     @abstractmethod
     def checks(self, results: list[RunResult]) -> list[Check]:
-        """The paper's claims, checked."""
+        """The paper's claims, checked over the completed runs."""
 
     def plots(self, data: list[RunData], folder: Path) -> list[Path]:
         """Figures in the style of the paper's, written as PNG into ``folder``."""

@@ -1,0 +1,65 @@
+"""Every experiment of the README's main command gives, for its seed, the metrics and check
+results stored in tests/golden/ (taken before the contract refactor): a refactor changes no
+number. Regenerate the file only for a change meant to move results, and say why in the commit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+from tests.test_readme import main_command_experiments
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = json.loads((ROOT / "tests/golden/metrics_main_command.json").read_text())
+
+
+def _same(a: float | None, b: float | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
+@pytest.fixture(scope="module")
+def summaries(tmp_path_factory):
+    out = tmp_path_factory.mktemp("golden")
+    files = main_command_experiments()
+
+    def run(path: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "hil.cli", "run", str(ROOT / path),
+                               "--backend", "sim", "--no-plots", "--out", str(out)],
+                              capture_output=True, text=True, timeout=900, cwd=ROOT)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        procs = list(pool.map(run, files))
+    for path, proc in zip(files, procs, strict=True):
+        assert proc.returncode == 0, f"{path}: {proc.stderr[-2000:]}"
+    return {d.name: json.loads((d / "summary.json").read_text())
+            for d in out.iterdir() if (d / "summary.json").exists()}
+
+
+def test_main_command_is_the_stored_set():
+    names = {Path(p).stem for p in main_command_experiments()}
+    assert names == set(GOLDEN)
+
+
+@pytest.mark.parametrize("experiment", sorted(GOLDEN))
+def test_metrics_unchanged(summaries, experiment):
+    want = GOLDEN[experiment]
+    got = summaries[experiment]
+    assert got["status"] == want["status"]
+    runs = {f'{r["case"]}-{r["controller"]}': r["metrics"] for r in got["runs"]}
+    assert set(runs) == set(want["runs"])
+    for label, metrics in want["runs"].items():
+        assert set(runs[label]) == set(metrics), label
+        diff = {k: (v, runs[label][k]) for k, v in metrics.items()
+                if not _same(v, runs[label][k])}
+        assert not diff, f"{label}: {diff}"
+    checks = {c["name"]: c["passed"] for c in got["checks"]}
+    assert checks == want["checks"]
