@@ -50,8 +50,28 @@ CMD_LED = binary_cmd("L")            # 0xB4, led, state
 CMD_IMAGE = binary_cmd("I")          # 0xB7 → 3 + image
 CMD_FLOOR = binary_cmd("M")          # 0xB3 → 10 (e-puck1) / 8 (e-puck2)
 CMD_MICS = binary_cmd("u")           # 0x8B → 6
+CMD_GYRO = binary_cmd("g")           # 0x99 → 6 (3 × int16)
+CMD_TEMPERATURE = binary_cmd("t")    # 0x8C → 1
+CMD_MIC_BUFFER = binary_cmd("U")     # 0xAB, e-puck1: 600 bytes at once, then 1
+CMD_I2C_WRITE = binary_cmd("W")      # 0xA9, mod, reg, val
+CMD_I2C_READ = binary_cmd("Y")       # 0xA7, mod, reg → 1 (e-puck2 only)
+CMD_RGB_PANEL = binary_cmd("w")      # 0x89, 35 RGB-panel register bytes
 CMD_ACTUATORS = 0xF7                 # e-puck2 packet: 19 actuator bytes
 CMD_SENSORS = 0xF8                   # e-puck2 packet: → 103 sensor bytes
+CMD_RGB = 0xF6                       # e-puck2: 12 RGB bytes
+CMD_BUTTON = 0xF5                    # e-puck2: → 1
+CMD_MICS4 = 0xF4                     # e-puck2: → 8 (4 × uint16)
+CMD_TOF = 0xF3                       # e-puck2: → 2 [mm]
+CMD_SD_STATE = 0xF2                  # e-puck2: → 1
+CMD_MAGNETOMETER = 0xF1              # e-puck2: 1 byte (0 off, 1 on) → 1 (0 = success)
+CMD_PROXIMITY_STATE = 0xF0           # e-puck2: 1 byte (0 off, 1 fast, 2 slow) → 1
+CMD_TOF_STATE = 0xEF                 # e-puck2: 1 byte (0 off, 1 on) → 1
+RGB_PANEL_BYTES = 24 + 3 + 8
+
+#: ``J`` falls back to 40×40 RGB above this image size [bytes]: e-puck1 ``BUFFER_SIZE`` =
+#: 48·36·2 (DemoGCtronic-complete/memory.h), e-puck2 ``IMAGE_MAX_SIZE`` = BUFFER_SIZE − 3 =
+#: 52·39·2 + 80 (src/epuck1x/memory.h, Asercom2.c).
+IMAGE_MAX_BYTES = {"epuck1": 48 * 36 * 2, "epuck2": 52 * 39 * 2 + 3 + 80 - 3}
 
 ACTUATOR_BYTES = 19
 SENSOR_BYTES = 103
@@ -62,7 +82,16 @@ WIFI_IMAGE_BYTES = 160 * 120 * 2
 
 _FIXED_REPLY = {CMD_GET_STEPS: 4, CMD_GET_SPEED: 4, CMD_PROXIMITY: 16, CMD_AMBIENT: 16,
                 CMD_ACC_RAW: 6, CMD_ACC_FLOAT: 12, CMD_BATTERY: 2, CMD_MICS: 6,
-                CMD_SET_SPEED: 0, CMD_SET_STEPS: 0, CMD_LED: 0}
+                CMD_SET_SPEED: 0, CMD_SET_STEPS: 0, CMD_LED: 0, CMD_GYRO: 6,
+                CMD_TEMPERATURE: 1, CMD_I2C_WRITE: 0, CMD_RGB_PANEL: 0}
+_EPUCK2_REPLY = {CMD_SENSORS: SENSOR_BYTES, CMD_ACTUATORS: 0, CMD_RGB: 0, CMD_BUTTON: 1,
+                 CMD_MICS4: 8, CMD_TOF: 2, CMD_SD_STATE: 1, CMD_MAGNETOMETER: 1,
+                 CMD_PROXIMITY_STATE: 1, CMD_TOF_STATE: 1, CMD_I2C_READ: 1, CMD_MIC_BUFFER: 0}
+#: Argument bytes after each binary command byte (both models unless in ``_EPUCK2_ARGS``).
+_ARGS = {CMD_SET_SPEED: 4, CMD_SET_STEPS: 4, CMD_LED: 2, CMD_I2C_WRITE: 3,
+         CMD_RGB_PANEL: RGB_PANEL_BYTES}
+_EPUCK2_ARGS = {CMD_ACTUATORS: ACTUATOR_BYTES, CMD_RGB: 12, CMD_MAGNETOMETER: 1,
+                CMD_PROXIMITY_STATE: 1, CMD_TOF_STATE: 1, CMD_I2C_READ: 2}
 
 
 def binary_reply_size(cmd: int, model: str, image_bytes: int = 3 + 40 * 40 * 2) -> int:
@@ -71,12 +100,18 @@ def binary_reply_size(cmd: int, model: str, image_bytes: int = 3 + 40 * 40 * 2) 
         return 10 if model == "epuck1" else 8
     if cmd == CMD_IMAGE:
         return image_bytes
-    if model == "epuck2":
-        if cmd == CMD_SENSORS:
-            return SENSOR_BYTES
-        if cmd == CMD_ACTUATORS:
-            return 0
+    if cmd == CMD_MIC_BUFFER and model == "epuck1":
+        return 600 + 1
+    if model == "epuck2" and cmd in _EPUCK2_REPLY:
+        return _EPUCK2_REPLY[cmd]
     return _FIXED_REPLY.get(cmd, 0)
+
+
+def binary_arg_size(cmd: int, model: str) -> int:
+    """Argument bytes the firmware reads after binary command ``cmd`` of ``model``."""
+    if model == "epuck2" and cmd in _EPUCK2_ARGS:
+        return _EPUCK2_ARGS[cmd]
+    return _ARGS.get(cmd, 0)
 
 
 # ---- units -----------------------------------------------------------------------------------
@@ -332,8 +367,8 @@ class Sensors:
     def encode_wifi(self) -> bytes:
         """The 104 sensor bytes after the WiFi 0x02 header.
 
-        Layout chosen (the public docs are terse): bytes 0–101 as the Bluetooth packet,
-        [102] button state, [103] reserved 0.
+        ``uart_e-puck2.c`` ``advsercom_task``: bytes 0–101 as the Bluetooth packet, [102] the
+        button state (read by the ESP32 itself), [103] the main processor's spare byte (0).
         """
         return self._core() + bytes([self.button & 0xFF, 0])
 
@@ -371,6 +406,11 @@ WIFI_REQ_IMAGE = 0x01
 WIFI_REQ_SENSORS = 0x02
 WIFI_REPLY_IMAGE = 0x01
 WIFI_REPLY_SENSORS = 0x02
+#: ``socket_task`` case 6: the answer to request 0 is this header alone
+WIFI_REPLY_EMPTY = 0x03
+#: payload bytes after each WiFi reply header
+WIFI_REPLY_BYTES = {WIFI_REPLY_IMAGE: WIFI_IMAGE_BYTES, WIFI_REPLY_SENSORS: WIFI_SENSOR_BYTES,
+                    WIFI_REPLY_EMPTY: 0}
 
 
 @dataclass

@@ -123,7 +123,7 @@ def test_link_stats_and_snapshot():
             r = dev.read()
         assert r["proximity_0"] == 12 and r["battery_raw"] == 3600
         snap = dev.snapshot()
-        assert snap["selector"] == 0 and snap["proximity"][:2] == [12, 9]
+        assert snap["selector"] == 3 and snap["proximity"][:2] == [12, 9]   # Asercom: selector 3
         assert snap["version"].startswith("1.2.2")
         s = dev.link_stats()
         assert s["exchanges"] >= 13 and s["timeouts"] == 0 and s["reconnects"] == 0
