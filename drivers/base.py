@@ -58,6 +58,8 @@ class Device(ABC):
 
     #: What the runner may command: "diffdrive", "arm", …
     kind: ClassVar[str] = "device"
+    #: The quantities every command must carry (other keys are optional or diagnostics).
+    command_keys: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, name: str) -> None:
         self.name = name
@@ -107,6 +109,10 @@ class Device(ABC):
     def apply(self, command: Mapping[str, float]) -> dict[str, float]:
         """Send a command given as named quantities; return what was actually applied."""
 
+    def required_command_keys(self) -> tuple[str, ...]:
+        """The keys every command must carry; the runner checks agents against them."""
+        return self.command_keys
+
     def read(self) -> dict[str, float]:
         """Device-side measurements (encoders, battery …) as named quantities."""
         return {}
@@ -152,6 +158,7 @@ class DiffDriveRobot(Device):
     """
 
     kind = "diffdrive"
+    command_keys = ("wheel_left_rad_s", "wheel_right_rad_s")
     wheel_radius_m: float = 0.02
     half_axle_m: float = 0.0265
     max_wheel_rad_s: float = math.inf

@@ -1,4 +1,5 @@
-"""One factory opens every device from a string; backends are imported only when asked for.
+"""One factory opens every device from a string; backends are imported only when asked for, and
+other packages add schemes through the ``hil.devices`` entry-point group (``hil.plugins``).
 
 Schemes (module:Class, imported lazily so a missing vendor library breaks only its backend):
   diffdrive+sim://          a simulated robot straight on its plant (no wire protocol)
@@ -14,12 +15,13 @@ Schemes (module:Class, imported lazily so a missing vendor library breaks only i
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 from drivers.base import Device, DeviceURL
+from drivers.errors import DeviceOpenError
+from hil.plugins import PluginError, Registry
 
-_REGISTRY: dict[str, str] = {
+DEVICES = Registry("device scheme", "hil.devices", {
     "diffdrive+sim": "drivers.sim_diffdrive:SimDiffDriveRobot",
     "linear+sim": "drivers.sim_linear:SimLinearAgent",
     "manipulator+sim": "drivers.sim_manipulator:SimMobileManipulator",
@@ -30,33 +32,35 @@ _REGISTRY: dict[str, str] = {
     "epuck+fake": "drivers.epuck:EPuckRobot",
     "scara+canopen": "drivers.scara_canopen:CanopenScara",
     "scara+fake": "drivers.scara_canopen:CanopenScara",
-}
+})
 
 
 def register_scheme(scheme: str, target: str) -> None:
     """Add a backend: ``target`` is ``"package.module:Class"``."""
-    _REGISTRY[scheme.lower()] = target
+    DEVICES.register(scheme.lower(), target)
 
 
 def schemes() -> list[str]:
-    return sorted(_REGISTRY)
+    return DEVICES.names()
 
 
 def device_class(scheme: str) -> type[Device]:
-    target = _REGISTRY.get(scheme.lower())
-    if target is None:
-        raise ValueError(f"unknown device scheme {scheme!r}; known: {', '.join(schemes())}")
-    module_name, _, cls_name = target.partition(":")
+    """The Device class for ``scheme``; :raises DeviceOpenError: unknown or not importable."""
     try:
-        module = importlib.import_module(module_name)
-    except ImportError as exc:
-        raise ValueError(f"device scheme {scheme!r} needs {module_name}: {exc}") from exc
-    cls: type[Device] = getattr(module, cls_name)
+        cls: type[Device] = DEVICES.load(scheme.lower())
+    except PluginError as exc:
+        raise DeviceOpenError("", str(exc)) from None
     return cls
 
 
 def open_device(url: str, *, name: str = "", **context: Any) -> Device:
-    """Build and open the device named by ``url``. ``context``: ``plant=``, ``clock=`` for fakes."""
-    parsed = DeviceURL.parse(url)
+    """Build and open the device named by ``url``. ``context``: ``plant=``, ``clock=`` for fakes.
+
+    :raises DeviceOpenError: a bad string, an unknown scheme, or a device that will not open.
+    """
+    try:
+        parsed = DeviceURL.parse(url)
+    except ValueError as exc:
+        raise DeviceOpenError(name, str(exc)) from None
     device = device_class(parsed.scheme).from_url(parsed, name=name or url, **context)
     return device.open()

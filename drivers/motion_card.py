@@ -133,6 +133,9 @@ class ScaraArm(Device):
         self.applied_nm = [0.0] * len(self.joints)
 
     # control ------------------------------------------------------------------------------
+    def required_command_keys(self) -> tuple[str, ...]:
+        return tuple(f"tau{j}_nm" for j in self.joints)
+
     def apply(self, command: Mapping[str, float]) -> dict[str, float]:
         if self._tripped:
             raise SafetyStop(self.name, self._tripped)

@@ -22,6 +22,7 @@ _W_KEYS = (("wx_m_s", "wx_m_s2"), ("wy_m_s", "wy_m_s2"))
 
 class SimLinearAgent(SimulatedDevice, Device):
     kind = "linear"
+    command_keys = ("ux", "uy")  # wx/wy (the reference's feed-forward) may be left out
 
     def __init__(self, name: str, plant: LinearAgent, max_u: float = math.inf) -> None:
         super().__init__(name)

@@ -21,6 +21,7 @@ JOINT_KEYS = ("q1_rate_rad_s", "q2_rate_rad_s", "q3_rate_rad_s")
 
 class SimMobileManipulator(SimulatedDevice, Device):
     kind = "manipulator"
+    command_keys = ("u_m_s", "w_rad_s")  # joint rates may be left out (arm held still)
 
     def __init__(self, name: str, plant: MobileManipulator | VirtualLeader,
                  max_u_m_s: float = math.inf, max_w_rad_s: float = math.inf) -> None:

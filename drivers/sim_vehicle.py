@@ -18,6 +18,7 @@ from sim_backends.vehicle import Vehicle
 
 class SimVehicle(SimulatedDevice, Device):
     kind = "vehicle"
+    command_keys = ("vx_cmd_m_s", "vy_cmd_m_s")
 
     def __init__(self, name: str, plant: Vehicle, max_speed_m_s: float = math.inf) -> None:
         super().__init__(name)

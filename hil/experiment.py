@@ -16,10 +16,8 @@ from typing import Any
 
 from pydantic import ValidationInfo, create_model, field_validator
 
-from hil.bus import BusEndpoints, free_port
 from hil.config import Node, load_file
-from hil.errors import ConfigError
-from hil.pose_sources import check_pose_source
+from hil.pose_sources import PoseSpec, read_pose_source
 from hil.schema import Field, Section, parse
 from hil.studies import get_study, study_names
 from hil.studies.base import LinkSpec, RobotSpec, Setup, Study
@@ -117,7 +115,7 @@ class Experiment:
     path: Path
     doc: Node
     setup: Setup
-    pose_source: Node
+    pose: PoseSpec
     sim_device: dict[str, str]
     description: str = ""
 
@@ -231,7 +229,7 @@ def load_experiment(path: str | Path) -> Experiment:
         sim_device[rname] = template.replace("{model}", r.model).replace("{name}", rname)
     pose_node = doc.get("pose_source", {"kind": "truth"})
     assert pose_node is not None
-    check_pose_source(pose_node)
+    pose = read_pose_source(pose_node)
     if isinstance(type(study).__dict__.get("sections"), tuple):  # TRANSITION
         study.setup = setup
         study.configure(doc, robots)  # type: ignore[arg-type]
@@ -240,44 +238,5 @@ def load_experiment(path: str | Path) -> Experiment:
         config = parse(sections, type(study).Config, context={"setup": setup})
         study.configure(config, setup)
     return Experiment(name=header.experiment, study=study, path=p, doc=doc, setup=setup,
-                      pose_source=pose_node, sim_device=sim_device,
+                      pose=pose, sim_device=sim_device,
                       description=header.description)
-
-
-def read_bus_endpoints(node: Node) -> BusEndpoints:
-    """A lab file's ``bus``: where the run's session listens and connects, and Zenoh settings.
-
-    ``bus: {listen: ["tcp/0.0.0.0:7447"], connect: [...], multicast_scouting: false,
-    zenoh: {"transport/link/tls/root_ca_certificate": '"ca.pem"', ...}}`` — ``zenoh`` values are
-    JSON5 text inserted as is (TLS, user/password, access control).
-    """
-    node.check_keys(("listen", "connect", "multicast_scouting", "zenoh"))
-    listen = [n.as_str() for n in node["listen"]] if "listen" in node else []
-    connect = [n.as_str() for n in node["connect"]] if "connect" in node else []
-    if not listen:
-        listen = [f"tcp/127.0.0.1:{free_port()}"]
-    for item, n in zip(listen, node["listen"] if "listen" in node else [], strict=False):
-        if item.rsplit(":", 1)[-1] == "0":
-            raise n.error("give a fixed port: agents and the recorder connect to it")
-    scouting = node["multicast_scouting"].as_bool() if "multicast_scouting" in node else False
-    extra = {}
-    if "zenoh" in node:
-        for key, value in node["zenoh"].items():
-            extra[str(key)] = value.as_str()
-    return BusEndpoints(listen=listen, connect=connect, multicast_scouting=scouting,
-                        extra_json5=extra)
-
-
-def load_lab(path: str | Path, robots: Mapping[str, RobotSpec]) -> tuple[Node, dict[str, str]]:
-    """Read a lab file: ``robots: {NAME: {device: STRING, ...}}``; return it and name → device."""
-    doc = load_file(path)
-    doc.check_keys(("robots", "camera", "arena", "bus", "description"), required=("robots",))
-    devices: dict[str, str] = {}
-    rnode = doc["robots"]
-    for name, node in rnode.items():
-        devices[str(name)] = node["device"].as_str()
-    for name in robots:
-        if name not in devices:
-            raise ConfigError(f"no device for robot '{name}' of the experiment",
-                              file=doc.file, line=rnode.line, field="robots")
-    return doc, devices

@@ -11,6 +11,7 @@ from hil.errors import HilError
 from hil.experiment import Experiment, load_experiment
 from hil.recorder import read_run
 from hil.studies.base import RunSpec
+from hil.summary import write_summary
 
 
 def _num(value: Any) -> str:
@@ -111,5 +112,5 @@ def regenerate(folder: Path) -> tuple[dict[str, Any], list[Path]]:
             results.append(RunResult(spec, run["metrics"], run["paper"]))
     failed = [c for c in summary.get("checks", []) if c["name"].endswith("ran to the end")]
     summary["checks"] = [c.as_dict() for c in exp.study.checks(results)] + failed
-    (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    summary = write_summary(folder / "summary.json", summary)
     return summary, make_plots(exp, folder, summary)

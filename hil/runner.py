@@ -24,16 +24,17 @@ import yaml
 import zenoh
 
 from drivers.base import Device
-from drivers.errors import SafetyStop
+from drivers.errors import DeviceError, SafetyStop
 from drivers.factory import open_device
 from hil.bus import AgentPort, BusEndpoints, BusTimeoutError, RunBus, decode, zenoh_config
 from hil.clock import Clock, SimClock, WallClock
-from hil.config import Node
-from hil.errors import HilError
-from hil.experiment import Experiment, load_lab, read_bus_endpoints
-from hil.pose_sources import make_pose_source
+from hil.errors import ConfigError, HilError
+from hil.experiment import Experiment
+from hil.lab import Lab, load_lab
+from hil.pose_sources import PoseContext, PoseSpec, checked, lab_pose_source
 from hil.recorder import RunRecorder, read_run
 from hil.studies.base import AgentLogic, Check, RunResult, RunSpec
+from hil.summary import write_summary
 from sim_backends.base import World
 
 KIND_ORDER = {"state": 0, "aux": 1, "cmd": 2, "event": 3}
@@ -62,6 +63,8 @@ class RunOutcome:
     wall_time_s: float = 0.0
     missed_deadlines: int = 0
     detail: str = ""
+    #: The error that ended the run, re-raised after the summary when it is the user's input.
+    error: BaseException | None = None
 
 
 class _Tap:
@@ -87,6 +90,14 @@ class _Tap:
                 key = (kind, int(msg.get("tick", -1)))
                 self._counts[key] = self._counts.get(key, 0) + 1
             self._cond.notify_all()
+
+    def wait_all(self, sent: Mapping[tuple[str, int], int], timeout_s: float) -> bool:
+        """Wait until every message counted in ``sent`` has arrived (the end-of-run barrier)."""
+        def done() -> bool:
+            return all(self._counts.get(key, 0) >= n for key, n in sent.items())
+
+        with self._cond:
+            return self._cond.wait_for(done, timeout=timeout_s)
 
     def wait_counts(self, tick: int, expected: Mapping[str, int], timeout_s: float) -> bool:
         def done() -> bool:
@@ -145,20 +156,34 @@ class Runner:
         self.opts = options
         self.seed = exp.seed if options.seed is None else options.seed
         self.interrupt = _Interrupt()
-        self.lab: Node | None = None
-        self.lab_devices: dict[str, str] = {}
+        self.lab: Lab | None = None
+        pose: PoseSpec = exp.pose
         if options.backend == "hardware":
             if options.lab is None:
                 raise HilError("--backend hardware needs --lab LAB.yaml naming each robot's "
                                "device")
-            self.lab, self.lab_devices = load_lab(options.lab, exp.robots)
-            if "bus" in self.lab and options.endpoints is None:
-                options.endpoints = read_bus_endpoints(self.lab["bus"])
+            self.lab = load_lab(options.lab, exp.robots)
+            if options.endpoints is None:
+                options.endpoints = self.lab.endpoints()
+            pose = lab_pose_source(self.lab) or pose
         elif options.backend != "sim":
             raise HilError(f"unknown backend '{options.backend}' (sim or hardware)")
+        self.pose = checked(pose, self._pose_context(pose))
         self.run_id = f"{exp.name}-{uuid.uuid4().hex[:8]}"
         self.on_tick: Callable[[RunSpec, int], None] | None = None
         self._sent: dict[tuple[str, int], int] = {}
+
+    def _pose_context(self, pose: PoseSpec, world: World | None = None,
+                      devices: Mapping[str, Device] | None = None) -> PoseContext:
+        from_lab = self.lab is not None and pose.node.file == self.lab.doc.file
+        base = self.lab.folder if from_lab and self.lab is not None else self.exp.path.parent
+        return PoseContext(backend=self.opts.backend, node=pose.node, robots=self.exp.robots,
+                           study=self.exp.study, base_dir=base, world=world, devices=devices,
+                           lab=self.lab)
+
+    def _lab_device(self, name: str) -> str:
+        assert self.lab is not None
+        return self.lab.devices[name]
 
     def _put(self, bus: RunBus, kind: str, robot: str | None, msg: dict[str, Any]) -> None:
         """Publish and count, so the lockstep barrier knows what the recorder must receive."""
@@ -168,6 +193,12 @@ class Runner:
 
     # -------------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
+        """Every run of the experiment; whatever happens, ``summary.json`` ends true.
+
+        A run that raises is recorded ``failed`` with a one-line reason and its traceback in
+        ``error.log``; the next run goes on. Bad input (a ``ConfigError``, a device string that
+        does not open) is re-raised after the summary is written, for the CLI's exit 2.
+        """
         out = self.opts.out
         out.mkdir(parents=True, exist_ok=True)
         resolved = out / "experiment.resolved.yaml"
@@ -175,31 +206,55 @@ class Runner:
                                            sort_keys=False), encoding="utf-8")
         outcomes: list[RunOutcome] = []
         status = "completed"
-        specs = self.exp.study.runs()
         with self.interrupt.installed():
-            for spec in specs:
-                try:
-                    outcome = self.run_one(spec)
-                except HilError as exc:
-                    # the error is the user's to read (one line); the folder says what happened
-                    outcomes.append(RunOutcome(spec, "failed", self.opts.out / spec.label,
-                                               detail=str(exc)))
-                    self._write_summary(outcomes, "failed")
-                    raise
+            for spec in self.exp.study.runs():
+                outcome = self._run_guarded(spec)
                 outcomes.append(outcome)
-                self._write_summary(outcomes, "running", partial=True)
                 if outcome.status == "interrupted":
                     status = "interrupted"
                     break
                 if outcome.status == "failed":
                     status = "failed"
+                    if outcome.error is not None:
+                        self._write_summary(outcomes, "failed")
+                        raise outcome.error
+                self._write_summary(outcomes, "running", partial=True)
         return self._write_summary(outcomes, status)
+
+    def _run_guarded(self, spec: RunSpec) -> RunOutcome:
+        folder = self.opts.out / spec.label
+        try:
+            return self.run_one(spec)
+        except KeyboardInterrupt:
+            return RunOutcome(spec, "interrupted", folder, detail="stopped by the user")
+        except (ConfigError, _OpenError) as exc:
+            return RunOutcome(spec, "failed", folder, detail=str(exc), error=exc)
+        except Exception as exc:  # noqa: BLE001 - the failure envelope: record, never lie
+            return RunOutcome(spec, "failed", folder, detail=self._log_failure(exc))
+
+    def _log_failure(self, exc: BaseException) -> str:
+        """Append the traceback to ``error.log``; the one-line reason for the summary."""
+        import traceback
+
+        log = self.opts.out / "error.log"
+        with log.open("a", encoding="utf-8") as fh:
+            fh.write("".join(traceback.format_exception(exc)))
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        reason = text if isinstance(exc, HilError | DeviceError) else \
+            f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+        return f"{reason} (traceback in {log.name})"
 
     def _write_summary(self, outcomes: list[RunOutcome], status: str,
                        partial: bool = False) -> dict[str, Any]:
         results = [RunResult(o.spec, o.metrics, o.paper) for o in outcomes
                    if o.status == "completed"]
-        checks: list[Check] = [] if partial else self.exp.study.checks(results)
+        checks: list[Check] = []
+        if not partial:
+            try:
+                checks = self.exp.study.checks(results)
+            except Exception as exc:  # noqa: BLE001 - a broken check must not lose the runs
+                checks = [Check("the paper's checks could be computed", False,
+                                self._log_failure(exc))]
         for o in outcomes:
             if o.status == "failed":
                 checks.append(Check(f"{o.spec.label} ran to the end", False, o.detail))
@@ -212,15 +267,12 @@ class Runner:
             "runs": [{"case": o.spec.case, "controller": o.spec.controller,
                       "metrics": o.metrics, "paper": o.paper, "status": o.status,
                       "folder": o.folder.name, "wall_time_s": round(o.wall_time_s, 3),
-                      "missed_deadlines": o.missed_deadlines}
+                      "missed_deadlines": o.missed_deadlines,
+                      **({"detail": o.detail} if o.detail else {})}
                      for o in outcomes],
             "checks": [c.as_dict() for c in checks],
         }
-        tmp = self.opts.out / "summary.json.tmp"
-        tmp.write_text(json.dumps(summary, indent=2, allow_nan=False, default=_json_default)
-                       + "\n", encoding="utf-8")
-        tmp.replace(self.opts.out / "summary.json")
-        return summary
+        return write_summary(self.opts.out / "summary.json", summary)
 
     # -------------------------------------------------------------------------------------
     def run_one(self, spec: RunSpec) -> RunOutcome:
@@ -257,18 +309,19 @@ class Runner:
             self._join(bus, tap, agents, ports)
             # devices last in, first out: they are stopped and closed before the bus goes
             for name in exp.robots:
-                url = exp.sim_device[name] if sim else self.lab_devices[name]
+                url = exp.sim_device[name] if sim else self._lab_device(name)
                 context: dict[str, Any] = {"clock": clock}
                 if world is not None:
                     context.update(plant=world.plants.get(name), world=world)
                 try:
                     devices[name] = open_device(url, name=name, **context)
-                except (ValueError, OSError) as exc:
-                    raise HilError(f"robot {name}: cannot open device '{url}': {exc}") from None
+                except (DeviceError, ValueError, OSError) as exc:
+                    raise _OpenError(f"robot {name}: cannot open device '{url}': "
+                                     f"{getattr(exc, 'message', exc)}") from None
                 stack.callback(devices[name].close)
-            pose = make_pose_source(exp.pose_source, backend=opts.backend, world=world,
-                                    devices=devices, robots=exp.robots, lab=self.lab,
-                                    base_dir=exp.path.parent, study=exp.study)
+            check_commands(agents, devices)
+            pose = self.pose.kind.build(self.pose.config,
+                                        self._pose_context(self.pose, world, devices))
             pose.open()
             stack.callback(pose.close)
             try:
@@ -278,14 +331,14 @@ class Runner:
                 outcome.status, outcome.detail = "failed", f"safety stop: {exc}"
                 self._stop_all(devices)
                 self._event(bus, "", -1, clock.now(), "safety_stop", str(exc))
-            except (HilError, BusTimeoutError) as exc:
+            except (HilError, DeviceError, BusTimeoutError) as exc:
                 outcome.status, outcome.detail = "failed", str(exc)
                 self._stop_all(devices)
                 self._event(bus, "", -1, clock.now(), "error", str(exc))
             finally:
                 self._stop_all(devices)
                 self._write_link_stats(folder, devices, bus, clock)
-                time.sleep(0.02)  # let the last events reach the tap
+                tap.wait_all(self._sent, timeout_s=2.0)  # the last events reach the tap
                 for kind, msg in tap.drain():
                     recorder.record(kind, msg)
                 recorder.flush()
@@ -404,6 +457,12 @@ class Runner:
                 aux = {s: m for s, m in port.aux.delivered(t).items() if m.get("tick") == k}
             cmd = agent.command(t, received[agent.robot], aux)
             device = devices.get(agent.robot)
+            if device is not None:
+                missing = [k for k in device.required_command_keys() if k not in cmd]
+                if missing:
+                    raise HilError(f"robot {agent.robot}: {type(agent).__name__}'s command at "
+                                   f"tick {k} lacks {', '.join(missing)} (its device "
+                                   f"'{device.kind}' needs them)")
             applied = device.apply(cmd) if device is not None else {}
             msg: dict[str, Any] = {"robot": agent.robot, "tick": k, "t_s": t, **cmd}
             msg.update({f"applied_{key}": v for key, v in applied.items()})
@@ -443,13 +502,27 @@ class Runner:
                 pass
 
 
-def _plain_without_extends(doc: Node) -> Any:
+class _OpenError(HilError):
+    """A device that does not open: the user's device string or wiring (exit 2)."""
+
+
+def check_commands(agents: list[AgentLogic], devices: Mapping[str, Device]) -> None:
+    """Every agent commands what its robot's device needs: one clear error before anything
+    moves, naming the robot, the agent, the device and the keys."""
+    for agent in agents:
+        device = devices.get(agent.robot)
+        if device is None or not agent.command_keys:
+            continue  # TRANSITION: agents of studies not yet on the contract declare none
+        missing = [k for k in device.required_command_keys() if k not in agent.command_keys]
+        if missing:
+            raise HilError(f"robot {agent.robot}: {type(agent).__name__} commands "
+                           f"{', '.join(agent.command_keys)}, but its device '{device.kind}' "
+                           f"needs {', '.join(missing)}")
+
+
+def _plain_without_extends(doc: Any) -> Any:
     value = dict(doc.plain())
     value.pop("extends", None)
     return value
 
 
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

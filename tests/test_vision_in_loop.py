@@ -7,11 +7,15 @@ from pathlib import Path
 
 import pytest
 
-from hil.config import load_text
+from hil.config import Node, load_text
 from hil.errors import ConfigError
+from hil.interfaces import PoseSource
+from hil.lab import Lab, LabFile
+from hil.pose_sources import PoseContext, checked, read_pose_source
+from hil.schema import parse
 from sim_backends.base import World
 from sim_backends.diffdrive import P1_GEOMETRY, DiffDrive
-from vision.in_loop import SyntheticCameraPoseSource, make_pose_source
+from vision.in_loop import SyntheticCameraPoseSource
 
 EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
 
@@ -23,6 +27,16 @@ pose_source:
   resolution: [1280, 720]
   synthetic: {position_m: [0.33, 0.35, 1.75], look_at_m: [0.33, 0.75, 0.0], noise_sigma: 2.0}
 """
+
+
+def make_pose_source(spec: Node, *, backend: str, world: World | None, robots: dict,
+                     lab: Node | None, base_dir: Path) -> PoseSource:
+    """What the runner does with a ``pose_source`` section (hil/pose_camera.py)."""
+    pose = read_pose_source(spec)
+    lab_obj = Lab(Path(lab.file), lab, parse(lab, LabFile)) if lab is not None else None
+    ctx = PoseContext(backend=backend, node=spec, robots=robots, study=None,  # type: ignore
+                      base_dir=base_dir, world=world, lab=lab_obj)
+    return checked(pose, ctx).kind.build(pose.config, ctx)
 
 
 def world() -> World:
