@@ -19,6 +19,18 @@ reply that does not fit, reconnect with back-off after a lost link (a stop is th
 on the new link), and a stop on every exit path (``close()``, errors, interpreter exit).
 Every speed command gets a reply (binary ``D`` + ``E`` echo, ASCII ``d``, the e-puck2 sensor
 packet), so when ``set_wheel_speeds_rad_s`` returns the robot has the speed.
+
+WiFi: the radio streams the last command's answer every loop and a sensor packet carries the
+sample of the previous UART exchange (``socket_e-puck2.c`` ``socket_task``,
+``uart_e-puck2.c`` ``uart_get_data_ptr``), so a packet read after a command may predate it. The
+driver keeps the stream framed (headers 0x01/0x02/0x03, never a raw flush) and matches by
+sequence: it sends the command with request 0 and waits for a 0x03 header — proof the robot has
+it and has run an exchange with it — then asks for sensors and takes the first 0x02 packet after
+that (sampled at or after that exchange). Packets before the marker are counted as
+``stale_packets`` and dropped. This works with streaming on or off and with any network delay.
+
+Reads and writes wait in poll(2) (``selectors``), not pyserial's select(): descriptors ≥ 1024
+work.
 """
 
 from __future__ import annotations
@@ -26,7 +38,13 @@ from __future__ import annotations
 import atexit
 import contextlib
 import errno
+import fcntl
 import math
+import os
+import selectors
+import socket
+import struct
+import termios
 import time
 import weakref
 from collections import deque
@@ -34,11 +52,12 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 import serial
+from serial.urlhandler import protocol_socket
 
 from drivers import epuck_protocol as proto
 from drivers.base import DeviceURL, DiffDriveRobot
 from drivers.epuck_fake import FakeEPuck
-from drivers.errors import DeviceError, SafetyStop
+from drivers.errors import DeviceError, DeviceOpenError, DeviceOperationError, SafetyStop
 from sim_backends.diffdrive import EPUCK_GEOMETRY, MODELS, DiffDrive, geometry_for_model
 
 T = TypeVar("T")
@@ -74,21 +93,154 @@ class _LinkLostError(Exception):
     """The transport is gone (closed, unplugged, 0-byte read)."""
 
 
-def _open_error(device: str, exc: BaseException) -> DeviceError:
+def _wait_fd(fd: int, events: int, timeout_s: float | None) -> bool:
+    """Wait in poll(2) until ``fd`` is ready (select() fails for descriptors ≥ 1024)."""
+    with selectors.PollSelector() as sel:
+        sel.register(fd, events)
+        return bool(sel.select(timeout_s))
+
+
+def _deadline(timeout_s: float | None) -> float | None:
+    return None if timeout_s is None else time.monotonic() + timeout_s
+
+
+def _left(deadline: float | None) -> float | None:
+    return None if deadline is None else max(0.0, deadline - time.monotonic())
+
+
+class _PollSerial(serial.Serial):
+    """pyserial's POSIX port whose ``read``/``write`` wait in poll(2), not select()."""
+
+    def _fd(self) -> int:
+        fd = self.fd
+        if fd is None:
+            raise serial.PortNotOpenError()
+        return int(fd)
+
+    def read(self, size: int = 1) -> bytes:
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+        fd = self._fd()
+        out = bytearray()
+        deadline = _deadline(self.timeout)
+        while len(out) < size:
+            left = _left(deadline)
+            if not _wait_fd(fd, selectors.EVENT_READ, left):
+                break
+            try:
+                chunk = os.read(fd, size - len(out))
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                raise serial.SerialException(f"read failed: {exc}") from None
+            if not chunk:
+                raise serial.SerialException("device reports readiness to read but returned no "
+                                             "data (device disconnected?)")
+            out += chunk
+            if left == 0.0:
+                break
+        return bytes(out)
+
+    def write(self, data: Any) -> int:
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+        fd = self._fd()
+        view = memoryview(bytes(data))
+        deadline = _deadline(self.write_timeout)
+        while view:
+            if not _wait_fd(fd, selectors.EVENT_WRITE, _left(deadline)):
+                raise serial.SerialTimeoutException("write timeout")
+            try:
+                n = os.write(fd, view)
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                raise serial.SerialException(f"write failed: {exc}") from None
+            view = view[n:]
+        return len(data)
+
+
+class _PollSocket(protocol_socket.Serial):
+    """pyserial's ``socket://`` port waiting in poll(2); ``in_waiting`` is the real byte count."""
+
+    @property
+    def _sock(self) -> socket.socket:
+        return self._socket  # type: ignore[attr-defined,no-any-return]
+
+    @property
+    def in_waiting(self) -> int:
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+        buf = fcntl.ioctl(self._sock.fileno(), termios.FIONREAD, b"\0\0\0\0")
+        return int(struct.unpack("i", buf)[0])
+
+    def read(self, size: int = 1) -> bytes:
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+        out = bytearray()
+        deadline = _deadline(self.timeout)
+        while len(out) < size:
+            left = _left(deadline)
+            if not _wait_fd(self._sock.fileno(), selectors.EVENT_READ, left):
+                break
+            try:
+                chunk = self._sock.recv(size - len(out))
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                raise serial.SerialException(f"read failed: {exc}") from None
+            if not chunk:
+                raise serial.SerialException("socket disconnected")
+            out += chunk
+            if left == 0.0:
+                break
+        return bytes(out)
+
+    def write(self, data: Any) -> int:
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+        view = memoryview(bytes(data))
+        deadline = _deadline(self.write_timeout)
+        while view:
+            if not _wait_fd(self._sock.fileno(), selectors.EVENT_WRITE, _left(deadline)):
+                raise serial.SerialTimeoutException("write timeout")
+            try:
+                n = self._sock.send(view)
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                raise serial.SerialException(f"write failed: {exc}") from None
+            view = view[n:]
+        return len(data)
+
+    def reset_input_buffer(self) -> None:
+        if not self.is_open:
+            raise serial.PortNotOpenError()
+        while _wait_fd(self._sock.fileno(), selectors.EVENT_READ, 0.0):
+            try:
+                if not self._sock.recv(4096):
+                    break
+            except BlockingIOError:
+                break
+            except OSError as exc:
+                raise serial.SerialException(f"read failed: {exc}") from None
+
+
+def _open_error(device: str, exc: BaseException) -> DeviceOpenError:
     """A one-line, actionable message for a failed open."""
     text = str(exc)
     code = getattr(exc, "errno", None)
     if code == errno.ENOENT or "No such file" in text:
-        return DeviceError(device, "no such device (is the rfcomm port bound? "
+        return DeviceOpenError(device, "no such device (is the rfcomm port bound? "
                                    "`rfcomm bind 0 MAC 1`, or channel 2 on an e-puck2)")
     if "exclusively lock" in text or code == errno.EBUSY or "Errno 16" in text:
-        return DeviceError(device, "port busy (another program has it open)")
+        return DeviceOpenError(device, "port busy (another program has it open)")
     if code == errno.EACCES or "Permission denied" in text:
-        return DeviceError(device, "permission denied (add yourself to the 'dialout' group)")
+        return DeviceOpenError(device, "permission denied (add yourself to the 'dialout' group)")
     if "Connection refused" in text or isinstance(exc, ConnectionRefusedError):
-        return DeviceError(device, "connection refused (nothing listens on that port)")
+        return DeviceOpenError(device, "connection refused (nothing listens on that port)")
     first = text.splitlines()[0] if text else type(exc).__name__
-    return DeviceError(device, f"cannot open: {first}")
+    return DeviceOpenError(device, f"cannot open: {first}")
 
 
 def _plausible(s: proto.Sensors) -> bool:
@@ -132,8 +284,10 @@ class EPuckRobot(DiffDriveRobot):
         self._failures = 0
         self._unwrap = (proto.StepUnwrapper(16), proto.StepUnwrapper(16))
         self.last_sensors: proto.Sensors | None = None
+        self._wifi_buf = bytearray()         # the WiFi stream, kept framed between exchanges
         self._stats = {"exchanges": 0, "timeouts": 0, "desyncs": 0, "resyncs": 0,
-                       "reconnects": 0, "clamps": 0, "bytes_tx": 0, "bytes_rx": 0}
+                       "reconnects": 0, "clamps": 0, "bytes_tx": 0, "bytes_rx": 0,
+                       "stale_packets": 0}
         self._times_ms: deque[float] = deque(maxlen=100_000)
         self.max_wheel_rad_s = proto.SPEED_LIMIT_STEPS_S[self.model] * proto.RAD_PER_STEP
 
@@ -190,6 +344,8 @@ class EPuckRobot(DiffDriveRobot):
         transport = "tcp" if wifi else q.get("transport", "pty")
         fake = FakeEPuck(plant, model=model, transport=transport, wifi=wifi,
                          time_mode=time_mode,
+                         wifi_stream=q.get("wifi_stream", "1") not in ("0", "", "false"),
+                         wifi_loop_s=url.q_float("wifi_loop_s", 0.010),
                          baud_emulation=q.get("baud_emulation", "0") not in ("0", "", "false"),
                          faults=q.get("faults", ""), stall_s=url.q_float("stall_s", 1.0),
                          outage_s=url.q_float("outage_s", 0.2), name=name or "epuck")
@@ -224,16 +380,25 @@ class EPuckRobot(DiffDriveRobot):
         self._ser = None
 
     def _open_serial(self) -> Any:
+        """The transport: a poll-waiting serial port or ``socket://`` (DeviceOpenError)."""
+        self._wifi_buf.clear()
+        kw: dict[str, Any] = dict(baudrate=proto.BAUD, timeout=self.timeout_s,
+                                  write_timeout=max(1.0, 4 * self.timeout_s))
         try:
-            ser = serial.serial_for_url(self.port_url, baudrate=proto.BAUD, timeout=self.timeout_s,
-                                        write_timeout=max(1.0, 4 * self.timeout_s),
-                                        exclusive=True)
+            if self.port_url.startswith("socket://"):
+                sock = _PollSocket(None, **kw)
+                sock.port = self.port_url
+                sock.open()
+                return sock
+            return _PollSerial(self.port_url, exclusive=True, **kw)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise _open_error(self.port_url, exc) from None
-        return ser
 
     def _connect(self, budget_s: float) -> None:
-        """Open the transport and shake hands (``V`` + drain); DeviceError if no e-puck answers."""
+        """Open the transport and shake hands (``V`` + drain).
+
+        :raises DeviceOpenError: no port, or no e-puck answers on it.
+        """
         self._drop_serial()
         self._ser = self._open_serial()
         if self.protocol == "wifi":
@@ -241,7 +406,8 @@ class EPuckRobot(DiffDriveRobot):
             try:
                 self._exchange_speed(*self._speed, reconnect=False)
             except (_LinkLostError, SafetyStop) as exc:
-                raise DeviceError(self.port_url, f"no answer to a WiFi command: {exc}") from None
+                raise DeviceOpenError(self.port_url, f"no answer to a WiFi command: {exc}") \
+                    from None
             return
         info = self._ask_version(budget_s)
         self.version = info
@@ -254,7 +420,7 @@ class EPuckRobot(DiffDriveRobot):
         if not self.protocol:
             self.protocol = "packet" if self.model == "epuck2" else "binary"
         if self.protocol == "packet" and self.model != "epuck2":
-            raise DeviceError(self.port_url, f"protocol=packet needs an e-puck2 (the robot "
+            raise DeviceOpenError(self.port_url, f"protocol=packet needs an e-puck2 (the robot "
                                              f"answered Version {info.version})")
         bits = 32 if (self.protocol == "ascii" and self.model == "epuck2") else 16
         if self._unwrap[0].bits != bits:
@@ -278,7 +444,8 @@ class EPuckRobot(DiffDriveRobot):
                 try:
                     chunk = ser.read(max(1, ser.in_waiting))
                 except (serial.SerialException, OSError) as exc:
-                    raise DeviceError(self.port_url, f"link lost during handshake: {exc}") from None
+                    raise DeviceOpenError(self.port_url, f"link lost during handshake: {exc}") \
+                        from None
                 got += chunk
                 if b"HW version:" in got and got.endswith(b"\r\n"):
                     break
@@ -289,13 +456,13 @@ class EPuckRobot(DiffDriveRobot):
             self._drain_quiet()
             return info
         if not got:
-            raise DeviceError(self.port_url, "no answer (robot off, wrong selector position, "
+            raise DeviceOpenError(self.port_url, "no answer (robot off, wrong selector position, "
                                              "or not an e-puck)")
         printable = sum(32 <= b < 127 or b in (9, 10, 13) for b in got) / len(got)
         if printable < 0.8:
-            raise DeviceError(self.port_url, f"garbled answer {bytes(got[:8]).hex(' ')}… "
+            raise DeviceOpenError(self.port_url, f"garbled answer {bytes(got[:8]).hex(' ')}… "
                                              f"(wrong baud rate? the e-puck talks 115200 8N1)")
-        raise DeviceError(self.port_url, f"unexpected answer to V: {bytes(got[:40])!r}")
+        raise DeviceOpenError(self.port_url, f"unexpected answer to V: {bytes(got[:40])!r}")
 
     def _drain_quiet(self, quiet_s: float = 0.01) -> None:
         """Read and discard until the line has been quiet for ``quiet_s``."""
@@ -322,6 +489,51 @@ class EPuckRobot(DiffDriveRobot):
             raise _TimeoutError(data)
         return bytes(data)
 
+    def _flush_input(self) -> None:
+        """Drop what arrived before a request: raw bytes on sercom; whole packets on WiFi."""
+        if self.protocol != "wifi":
+            self._ser.reset_input_buffer()
+            return
+        waiting = self._ser.in_waiting
+        if waiting:
+            chunk = self._ser.read(waiting)
+            self._stats["bytes_rx"] += len(chunk)
+            self._wifi_buf += chunk
+        while self._wifi_buf:
+            size = self._wifi_size(self._wifi_buf[0])
+            if len(self._wifi_buf) < 1 + size:
+                break                                     # a packet still arriving: keep it
+            del self._wifi_buf[:1 + size]
+            self._stats["stale_packets"] += 1
+
+    @staticmethod
+    def _wifi_size(header: int) -> int:
+        size = proto.WIFI_REPLY_BYTES.get(header)
+        if size is None:
+            raise _DesyncError(f"WiFi stream byte 0x{header:02x} where a packet header "
+                               f"(0x01, 0x02 or 0x03) belongs")
+        return size
+
+    def _wifi_until(self, header: int) -> bytes:
+        """Payload of the next WiFi packet with ``header``; earlier packets are stale."""
+        buf = self._wifi_buf
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            if buf:
+                size = self._wifi_size(buf[0])
+                if len(buf) >= 1 + size:
+                    head, payload = buf[0], bytes(buf[1:1 + size])
+                    del buf[:1 + size]
+                    if head == header:
+                        return payload
+                    self._stats["stale_packets"] += 1
+                    continue
+            if time.monotonic() >= deadline:
+                raise _TimeoutError(bytes(buf))
+            chunk = self._ser.read(max(1, self._ser.in_waiting))
+            self._stats["bytes_rx"] += len(chunk)
+            buf += chunk
+
     def _exchange(self, request: bytes, parse: Callable[[], T], what: str, *,
                   reconnect: bool = True) -> T:
         """Flush, send, read and check one reply; resync/retry, reconnect on a lost link."""
@@ -333,7 +545,7 @@ class EPuckRobot(DiffDriveRobot):
                     raise _LinkLostError("not connected")
                 t0 = time.perf_counter()
                 try:
-                    self._ser.reset_input_buffer()
+                    self._flush_input()
                     self._ser.write(request)
                     result = parse()
                 except (serial.SerialException, OSError) as exc:
@@ -383,7 +595,10 @@ class EPuckRobot(DiffDriveRobot):
             raise _LinkLostError("not connected")
         try:
             if self.protocol == "wifi":
-                self._drain_quiet(max(0.05, self.timeout_s))
+                # the stream never goes quiet: a new connection restarts it framed (the radio
+                # sends nothing until the next valid command; the robot keeps its speeds)
+                self._drop_serial()
+                self._ser = self._open_serial()
                 return
             self._drain_quiet()
             self._ask_version(max(4 * self.timeout_s, 0.5))
@@ -449,15 +664,18 @@ class EPuckRobot(DiffDriveRobot):
 
     def _packet_exchange(self, left: int, right: int, *, reconnect: bool = True) -> proto.Sensors:
         if self.protocol == "wifi":
-            req = proto.WifiCommand(request=proto.WIFI_REQ_SENSORS, left=left,
-                                    right=right).encode()
+            req = proto.WifiCommand(request=0, left=left, right=right).encode()
+            fetch = proto.WifiCommand(request=proto.WIFI_REQ_SENSORS, left=left,
+                                      right=right).encode()
 
             def parse() -> proto.Sensors:
-                data = self._read_exact(1 + proto.WIFI_SENSOR_BYTES)
-                self._stats["bytes_rx"] += len(data)
-                if data[0] != proto.WIFI_REPLY_SENSORS:
-                    raise _DesyncError(f"WiFi reply header 0x{data[0]:02x}, not 0x02")
-                return proto.Sensors.decode(data[1:])
+                self._wifi_until(proto.WIFI_REPLY_EMPTY)   # the robot has run the command
+                self._ser.write(fetch)
+                self._stats["bytes_tx"] += len(fetch)
+                sensors = proto.Sensors.decode(self._wifi_until(proto.WIFI_REPLY_SENSORS))
+                if not _plausible(sensors):
+                    raise _DesyncError("WiFi sensor packet out of frame (implausible fields)")
+                return sensors
         else:
             req = proto.packet_request(proto.Actuators(left, right))
 
@@ -540,7 +758,7 @@ class EPuckRobot(DiffDriveRobot):
         elif self.protocol == "ascii":
             q = self._ascii_query("Q")
             if len(q) != 2:
-                raise DeviceError(self.port_url, f"Q answered {q}")
+                raise DeviceOperationError(self.port_url, f"Q answered {q}")
             raw = (q[0], q[1])
             if "prox" in self.sensors:
                 for i, v in enumerate(self._ascii_query("N")[:8]):

@@ -62,8 +62,14 @@ def test_speed_and_read_transcripts(model, protocol):
             assert tr[0] == ("RX", p.packet_request(p.Actuators(100, -100)))
             assert tr[1][0] == "TX" and len(tr[1][1]) == 103
         else:
-            assert tr[0] == ("RX", p.WifiCommand(left=100, right=-100).encode())
-            assert tr[1][0] == "TX" and len(tr[1][1]) == 105 and tr[1][1][0] == 2
+            # sequence matching on the radio's stream (socket_e-puck2.c socket_task): the speeds
+            # with request 0 until a 0x03 header comes back, then request 2 and the first 0x02
+            marker = p.WifiCommand(request=0, left=100, right=-100).encode()
+            fetch = p.WifiCommand(request=p.WIFI_REQ_SENSORS, left=100, right=-100).encode()
+            assert [b for d, b in tr if d == "RX"][:2] == [marker, fetch]
+            i = tr.index(("RX", fetch))
+            assert tr[0] == ("RX", marker) and ("TX", b"\x03") in tr[1:i]
+            assert tr[i + 1][0] == "TX" and len(tr[i + 1][1]) == 105 and tr[i + 1][1][0] == 2
         for _ in range(10):
             plant.step(0.1)
         mark = len(dev.fake.transcript)
