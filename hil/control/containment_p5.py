@@ -54,12 +54,126 @@ class ContainmentWeights:
         return tuple(self.names[j] for j in np.flatnonzero(self.A[i] > 0))
 
 
-def _edge_key(edge: Edge, leaders: Sequence[str]) -> Edge:
+def edge_key(edge: Edge, leaders: Sequence[str]) -> Edge:
     """Leader edges keep their direction; follower pairs are undirected (sorted)."""
     a, b = edge
     if a in leaders:
         return (a, b)
     return (a, b) if a <= b else (b, a)
+
+
+def _check_robots(names: tuple[str, ...], leaders: tuple[str, ...],
+                  positions_m: Mapping[str, Sequence[float]]) -> list[str]:
+    """The followers, after checking every leader is a robot and every robot has a position."""
+    followers = [n for n in names if n not in leaders]
+    for n in leaders:
+        if n not in names:
+            raise ValueError(f"leader '{n}' is not one of the robots")
+    if not followers:
+        raise ValueError("no followers")
+    for n in names:
+        if n not in positions_m:
+            raise ValueError(f"no desired position for '{n}'")
+    return followers
+
+
+def _edge_keys(names: tuple[str, ...], leaders: tuple[str, ...],
+               edges: Sequence[Edge]) -> list[Edge]:
+    """One key per edge (see ``edge_key``), rejecting unknown robots, loops, edges into a
+    leader and duplicates."""
+    keys: list[Edge] = []
+    for edge in edges:
+        a, b = edge
+        for n in (a, b):
+            if n not in names:
+                raise ValueError(f"edge {a} -> {b}: unknown robot '{n}'")
+        if a == b:
+            raise ValueError(f"edge {a} -> {b}: self-loop")
+        if b in leaders:
+            raise ValueError(f"edge {a} -> {b}: leaders only transmit (no edge into {b})")
+        key = edge_key(edge, leaders)
+        if key in keys:
+            raise ValueError(f"edge {a} -> {b} given twice")
+        keys.append(key)
+    return keys
+
+
+def _pinned(keys: list[Edge], leaders: tuple[str, ...],
+            pins: Mapping[Edge, float]) -> dict[Edge, float]:
+    """The pinned weights by edge key: each an edge of the graph, finite and > 0; at least one."""
+    pinned: dict[Edge, float] = {}
+    for edge, value in pins.items():
+        key = edge_key(edge, leaders)
+        if key not in keys:
+            raise ValueError(f"pinned weight {edge[0]} -> {edge[1]} is not an edge of the graph")
+        if not (math.isfinite(value) and value > 0):
+            raise ValueError(f"pinned weight {edge[0]} -> {edge[1]} must be > 0, got {value:g}")
+        pinned[key] = float(value)
+    if not pinned:
+        raise ValueError("pin at least one weight (the homogeneous system fixes only ratios)")
+    return pinned
+
+
+def _adjacency(names: tuple[str, ...], leaders: tuple[str, ...], keys: list[Edge],
+               weights: ArrayLike) -> Array:
+    """A[i, j] = weight of the edge j → i (follower edges in both directions)."""
+    index = {n: k for k, n in enumerate(names)}
+    A = np.zeros((len(names), len(names)))
+    for (a, b), v in zip(keys, np.asarray(weights, dtype=float), strict=True):
+        A[index[b], index[a]] = v
+        if a not in leaders:
+            A[index[a], index[b]] = v
+    return A
+
+
+def _check_reachable(names: tuple[str, ...], leaders: tuple[str, ...], followers: list[str],
+                     keys: list[Edge]) -> None:
+    """Reject a follower no leader reaches: no weights can place it."""
+    index = {n: k for k, n in enumerate(names)}
+    flow = csr_matrix(_adjacency(names, leaders, keys, [1.0] * len(keys)).T)
+    reached: set[int] = set()
+    for ld in leaders:
+        reached.update(int(k) for k in np.atleast_1d(
+            breadth_first_order(flow, index[ld], directed=True, return_predecessors=False)))
+    lost = [f for f in followers if index[f] not in reached]
+    if lost:
+        raise ValueError(f"follower(s) {', '.join(lost)} have no path from any leader "
+                         f"({', '.join(leaders)})")
+
+
+def _constraints(P: Mapping[str, Array], leaders: tuple[str, ...], followers: list[str],
+                 keys: list[Edge], dim: int) -> Array:
+    """M with M w = 0 ⇔ every follower row of L·P = 0: rows (follower, axis), columns edges."""
+    M = np.zeros((len(followers) * dim, len(keys)))
+    frow = {f: k for k, f in enumerate(followers)}
+    for c, (a, b) in enumerate(keys):
+        d = P[b] - P[a]
+        M[frow[b] * dim:(frow[b] + 1) * dim, c] += d
+        if a not in leaders:
+            M[frow[a] * dim:(frow[a] + 1) * dim, c] -= d
+    return M
+
+
+def _solve_free(M: Array, keys: list[Edge], pinned: Mapping[Edge, float],
+                min_weight: float) -> tuple[Array, int]:
+    """All weights (pins fixed, the rest least squares, bounded below if the minimum-norm
+    solution has a weight under ``min_weight``) and the number of undetermined unknowns."""
+    pin_cols = [c for c, k in enumerate(keys) if k in pinned]
+    free_cols = [c for c in range(len(keys)) if c not in pin_cols]
+    w = np.zeros(len(keys))
+    for c in pin_cols:
+        w[c] = pinned[keys[c]]
+    rhs = -M[:, pin_cols] @ w[pin_cols]
+    free_dims = 0
+    if free_cols:
+        Mf = M[:, free_cols]
+        sol, *_ = np.linalg.lstsq(Mf, rhs, rcond=None)
+        free_dims = len(free_cols) - int(np.linalg.matrix_rank(Mf))
+        if np.any(sol < min_weight):
+            res = lsq_linear(Mf, rhs, bounds=(min_weight, np.inf), method="bvls")
+            sol = np.asarray(res.x)
+        w[free_cols] = sol
+    return w, free_dims
 
 
 def solve_containment_weights(names: Sequence[str], leaders: Sequence[str],
@@ -80,92 +194,21 @@ def solve_containment_weights(names: Sequence[str], leaders: Sequence[str],
     ``tol_m`` (no positive weights place the followers at their positions with these edges)
     or a follower has no path from any leader.
     """
-    names = tuple(names)
-    leaders = tuple(leaders)
-    index = {n: k for k, n in enumerate(names)}
-    followers = [n for n in names if n not in leaders]
-    for n in leaders:
-        if n not in index:
-            raise ValueError(f"leader '{n}' is not one of the robots")
-    if not followers:
-        raise ValueError("no followers")
-    for n in names:
-        if n not in positions_m:
-            raise ValueError(f"no desired position for '{n}'")
+    names, leaders = tuple(names), tuple(leaders)
+    followers = _check_robots(names, leaders, positions_m)
     P = {n: np.asarray(positions_m[n], dtype=float) for n in names}
     dim = len(next(iter(P.values())))
-    keys: list[Edge] = []
-    for edge in edges:
-        a, b = edge
-        for n in (a, b):
-            if n not in index:
-                raise ValueError(f"edge {a} -> {b}: unknown robot '{n}'")
-        if a == b:
-            raise ValueError(f"edge {a} -> {b}: self-loop")
-        if b in leaders:
-            raise ValueError(f"edge {a} -> {b}: leaders only transmit (no edge into {b})")
-        key = _edge_key(edge, leaders)
-        if key in keys:
-            raise ValueError(f"edge {a} -> {b} given twice")
-        keys.append(key)
-    pinned: dict[Edge, float] = {}
-    for edge, value in pins.items():
-        key = _edge_key(edge, leaders)
-        if key not in keys:
-            raise ValueError(f"pinned weight {edge[0]} -> {edge[1]} is not an edge of the graph")
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"pinned weight {edge[0]} -> {edge[1]} must be > 0, got {value:g}")
-        pinned[key] = float(value)
-    if not pinned:
-        raise ValueError("pin at least one weight (the homogeneous system fixes only ratios)")
-    # reachability first: a follower no leader reaches cannot be placed by any weights
-    A_pattern = np.zeros((len(names), len(names)))
-    for a, b in keys:
-        A_pattern[index[b], index[a]] = 1.0
-        if a not in leaders:
-            A_pattern[index[a], index[b]] = 1.0
-    flow = csr_matrix(A_pattern.T)
-    reached: set[int] = set()
-    for ld in leaders:
-        reached.update(int(k) for k in np.atleast_1d(
-            breadth_first_order(flow, index[ld], directed=True, return_predecessors=False)))
-    lost = [f for f in followers if index[f] not in reached]
-    if lost:
-        raise ValueError(f"follower(s) {', '.join(lost)} have no path from any leader "
-                         f"({', '.join(leaders)})")
-    # M w = 0: rows = (follower, axis), columns = edges
-    M = np.zeros((len(followers) * dim, len(keys)))
-    frow = {f: k for k, f in enumerate(followers)}
-    for c, (a, b) in enumerate(keys):
-        d = P[b] - P[a]
-        M[frow[b] * dim:(frow[b] + 1) * dim, c] += d
-        if a not in leaders:
-            M[frow[a] * dim:(frow[a] + 1) * dim, c] -= d
-    pin_cols = [c for c, k in enumerate(keys) if k in pinned]
-    free_cols = [c for c in range(len(keys)) if c not in pin_cols]
-    w = np.zeros(len(keys))
-    for c in pin_cols:
-        w[c] = pinned[keys[c]]
-    rhs = -M[:, pin_cols] @ w[pin_cols]
-    free_dims = 0
-    if free_cols:
-        Mf = M[:, free_cols]
-        sol, *_ = np.linalg.lstsq(Mf, rhs, rcond=None)
-        free_dims = len(free_cols) - int(np.linalg.matrix_rank(Mf))
-        if np.any(sol < min_weight):
-            res = lsq_linear(Mf, rhs, bounds=(min_weight, np.inf), method="bvls")
-            sol = np.asarray(res.x)
-        w[free_cols] = sol
+    keys = _edge_keys(names, leaders, edges)
+    pinned = _pinned(keys, leaders, pins)
+    _check_reachable(names, leaders, followers, keys)
+    M = _constraints(P, leaders, followers, keys, dim)
+    w, free_dims = _solve_free(M, keys, pinned, min_weight)
     residual = float(np.max(np.abs(M @ w))) if M.size else 0.0
     if residual > tol_m:
         raise ValueError(f"no positive edge weights place every follower at its desired position "
                          f"with these edges (residual {residual:.3g} m > {tol_m:g} m): a "
                          f"follower must lie inside the hull of the robots it listens to")
-    A = np.zeros((len(names), len(names)))
-    for (a, b), v in zip(keys, w, strict=True):
-        A[index[b], index[a]] = v
-        if a not in leaders:
-            A[index[a], index[b]] = v
+    A = _adjacency(names, leaders, keys, w)
     return ContainmentWeights(names, leaders, A, dict(zip(keys, (float(v) for v in w),
                                                           strict=True)), residual, free_dims)
 

@@ -19,7 +19,7 @@ STUDIES = Registry("study", "hil.studies", {
     "p3_scara": "hil.studies.p3_scara.study:P3Scara",
     "p4_leader_selection": "hil.studies.p4_leader_selection:P4LeaderSelection",
     "p4_formation": "hil.studies.p4_formation:P4Formation",
-    "p5_containment": "hil.studies.p5_containment:P5Containment",
+    "p5_containment": "hil.studies.p5_containment.study:P5Containment",
     "example_follow": "hil.studies.example:ExampleFollow",
 })
 
