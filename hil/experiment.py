@@ -9,6 +9,7 @@ whole file is validated once, the study's sections by the study's own model, typ
 from __future__ import annotations
 
 import re
+from decimal import Decimal
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,10 +91,11 @@ class Header(Section):
             return value
         if value < period:
             raise ValueError(f"shorter than one period ({period:g} s)")
-        ticks = value / period
+        ticks = Decimal(value) / Decimal(period)  # exact: 1e308 / 0.1 is no float
         if ticks > MAX_TICKS:
-            raise ValueError(f"{value:g} s at period_s {period:g} s would give {ticks:.3g} "
-                             f"ticks (at most {MAX_TICKS:,})")
+            raise ValueError(f"{value:g} s at period_s {period:g} s would give "
+                             f"{float(ticks) if ticks < Decimal(1e300) else ticks:.3g} ticks "
+                             f"(at most {MAX_TICKS:,})")
         return value
 
     @field_validator("robots")
