@@ -291,34 +291,17 @@ class Runner:
                 "backend": opts.backend, "seed": self.seed, "period_s": exp.period_s}
         recorder = RunRecorder(folder, spec, meta)
         outcome = RunOutcome(spec, "completed", folder)
-        devices: dict[str, Device] = {}
+        devices: dict[str, Device] = {}  # filled as they open: a failure stops those open
         with ExitStack() as stack:
             stack.callback(recorder.close)
             bus = stack.enter_context(RunBus(prefix, opts.endpoints))
             peer = bus.peer_endpoints()
             tap = _Tap(peer, prefix)
             stack.callback(tap.close)
-            ports: dict[str, AgentPort] = {}
-            for agent in agents:
-                links = {src: asdict(exp.link(src, agent.robot))
-                         for src in agent.state_inputs if src != agent.robot}
-                port = AgentPort(agent.robot, peer, prefix, state_inputs=agent.state_inputs,
-                                 aux_inputs=agent.aux_inputs, links=links, seed=self.seed)
-                stack.callback(port.close)
-                ports[agent.robot] = port
+            ports = self._open_ports(stack, agents, peer, prefix)
             self._join(bus, tap, agents, ports)
             # devices last in, first out: they are stopped and closed before the bus goes
-            for name in exp.robots:
-                url = exp.sim_device[name] if sim else self._lab_device(name)
-                context: dict[str, Any] = {"clock": clock}
-                if world is not None:
-                    context.update(plant=world.plants.get(name), world=world)
-                try:
-                    devices[name] = open_device(url, name=name, **context)
-                except (DeviceError, ValueError, OSError) as exc:
-                    raise _OpenError(f"robot {name}: cannot open device '{url}': "
-                                     f"{getattr(exc, 'message', exc)}") from None
-                stack.callback(devices[name].close)
+            self._open_devices(stack, devices, clock, world)
             check_commands(agents, devices)
             pose = self.pose.kind.build(self.pose.config,
                                         self._pose_context(self.pose, world, devices))
@@ -349,6 +332,34 @@ class Runner:
             outcome.metrics = exp.study.metrics(data)
         outcome.paper = exp.study.paper_values(spec)
         return outcome
+
+    def _open_ports(self, stack: ExitStack, agents: list[AgentLogic], peer: BusEndpoints,
+                    prefix: str) -> dict[str, AgentPort]:
+        """Each agent's bus port, subscribed to its inputs through its links' schedules."""
+        ports: dict[str, AgentPort] = {}
+        for agent in agents:
+            links = {src: asdict(self.exp.link(src, agent.robot))
+                     for src in agent.state_inputs if src != agent.robot}
+            port = AgentPort(agent.robot, peer, prefix, state_inputs=agent.state_inputs,
+                             aux_inputs=agent.aux_inputs, links=links, seed=self.seed)
+            stack.callback(port.close)
+            ports[agent.robot] = port
+        return ports
+
+    def _open_devices(self, stack: ExitStack, devices: dict[str, Device], clock: Clock,
+                      world: World | None) -> None:
+        """Open every robot's device (its fake on the sim backend, the lab's on hardware)."""
+        for name in self.exp.robots:
+            url = self.exp.sim_device[name] if world is not None else self._lab_device(name)
+            context: dict[str, Any] = {"clock": clock}
+            if world is not None:
+                context.update(plant=world.plants.get(name), world=world)
+            try:
+                devices[name] = open_device(url, name=name, **context)
+            except (DeviceError, ValueError, OSError) as exc:
+                raise _OpenError(f"robot {name}: cannot open device '{url}': "
+                                 f"{getattr(exc, 'message', exc)}") from None
+            stack.callback(devices[name].close)
 
     def _join(self, bus: RunBus, tap: _Tap, agents: list[AgentLogic],
               ports: Mapping[str, AgentPort]) -> None:
