@@ -80,7 +80,7 @@ QUICK_STOP_STAYS_ACTIVE = range(5, 9)
 
 
 def quick_stop_stays_active(code: int) -> bool:
-    """True when a drive with this 0x605A code stays in QUICK STOP ACTIVE (transition 16 allowed)."""
+    """True when a drive with this 0x605A code stays in QUICK STOP ACTIVE (16 allowed)."""
     return code in QUICK_STOP_STAYS_ACTIVE
 
 
@@ -208,7 +208,7 @@ def cia402_object_dictionary(node_id: int, *, counts_per_rev: int = 4000,
     u8, u16, u32, i8, i16, i32 = (od.UNSIGNED8, od.UNSIGNED16, od.UNSIGNED32, od.INTEGER8,
                                   od.INTEGER16, od.INTEGER32)
     if supported_modes is None:
-        supported_modes = SUPPORTED_BIT[CST] | SUPPORTED_BIT[HOMING] | SUPPORTED_BIT[PROFILED_POSITION]
+        supported_modes = SUPPORTED_BIT[CST] | SUPPORTED_BIT[HOMING]
     d.add_object(_var("Device type", DEVICE_TYPE, 0, u32, "ro", 0x00020192))  # 402, servo
     d.add_object(_var("Error register", ERROR_REGISTER, 0, u8, "ro", 0))
     d.add_object(_var("Communication cycle period", COMM_CYCLE_PERIOD, 0, u32, "rw", 0))
@@ -268,7 +268,8 @@ def cia402_object_dictionary(node_id: int, *, counts_per_rev: int = 4000,
     d.add_object(_var("Homing method", HOMING_METHOD, 0, i8, "rw", 35))
     d.add_object(_pair("Homing speeds", HOMING_SPEEDS, "Speed during search for switch",
                        "Speed during search for zero", (counts_per_rev // 4, counts_per_rev // 20)))
-    d.add_object(_var("Homing acceleration", HOMING_ACCELERATION, 0, u32, "rw", 10 * counts_per_rev))
+    d.add_object(_var("Homing acceleration", HOMING_ACCELERATION, 0, u32, "rw",
+                      10 * counts_per_rev))
     d.add_object(_var("SI unit velocity", SI_UNIT_VELOCITY, 0, u32, "rw", SI_INCREMENTS_PER_S))
     d.add_object(_record("Supported homing methods", SUPPORTED_HOMING_METHODS,
                          [_var("Highest sub-index", SUPPORTED_HOMING_METHODS, 0, u8, "ro",

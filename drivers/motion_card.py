@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import ClassVar
 
 from drivers.base import Device
-from drivers.errors import SafetyStop
+from drivers.errors import DeviceTimeoutError, SafetyStop
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ class MotionCard(ABC):
     """
 
     #: Encoder counts per joint revolution (after quadrature), per axis.
-    counts_per_rev: tuple[int, ...] = ()
+    counts_per_rev: tuple[float, ...] = ()
 
     @property
     @abstractmethod
@@ -83,11 +83,21 @@ class MotionCard(ABC):
     def reset_fault(self, axis: int) -> None: ...
 
     @abstractmethod
-    def kill(self, axis: int | None = None) -> None:
-        """Torque off now (quick stop) on ``axis`` or every axis. Must not raise."""
+    def kill(self, axis: int | None = None) -> bool:
+        """Torque off now (quick stop) on ``axis`` or every axis; True when the card confirms
+        it (the drives report they stopped). Must not raise."""
+
+    def fallback_stop(self) -> str:
+        """What stops the axes when ``kill`` cannot be confirmed (e.g. the drives' own
+        protection on losing the host)."""
+        return "nothing else stops the axes"
 
     def alarms(self) -> list[str]:
         """Card-level problems noticed since the last call (lost link, heartbeat, EMCY …)."""
+        return []
+
+    def warnings(self) -> list[str]:
+        """Drive warnings noticed since the last call (e.g. a temperature EMCY): events, no stop."""
         return []
 
     # unit conversion ---------------------------------------------------------------------
@@ -178,8 +188,80 @@ class ScaraArm(Device):
         """Home every axis with the card's procedure."""
         return all(self.card.home(axis) for axis in range(len(self.joints)))
 
+    #: move_to's PID gains per joint [N·m/rad, N·m·s/rad, N·m/(rad·s)] and torque bound [N·m]
+    MOVE_KP: ClassVar[tuple[float, ...]] = (60.0, 30.0)
+    MOVE_KD: ClassVar[tuple[float, ...]] = (6.0, 3.0)
+    MOVE_KI: ClassVar[tuple[float, ...]] = (120.0, 60.0)
+    MOVE_TAU_MAX_NM: ClassVar[tuple[float, ...]] = (6.0, 3.0)
+    MOVE_SETTLE_RAD_S = 0.02          #: |q̇| below this counts as at rest
+
+    def move_to(self, q_rad: Sequence[float], tol_rad: float = 0.01, timeout_s: float = 10.0, *,
+                period_s: float = 0.005, step: Callable[[float], None] | None = None,
+                clock: Callable[[], float] | None = None) -> list[float]:
+        """Bring the joints to ``q_rad`` [rad] within ``tol_rad`` and at rest, by a host-side PID
+        in torque mode (one card exchange per ``period_s``), then hold zero torque.
+
+        ``step(period_s)`` is called after each exchange when the physics is simulated by the
+        caller (lockstep); ``clock`` gives the time the timeout runs on (default: wall time when
+        there is no ``step``, else ``period_s`` per cycle). The loop is paced at ``period_s`` of
+        wall time only without ``step``. Safety checks (limits, faults, alarms) stay active.
+
+        :returns: the joint positions reached [rad].
+        :raises SafetyStop: a safety check tripped on the way.
+        :raises DeviceTimeoutError: not within ``tol_rad`` and at rest after ``timeout_s``.
+        """
+        import time
+
+        target = [float(v) for v in q_rad]
+        n = len(self.joints)
+        if len(target) != n:
+            raise ValueError(f"{self.name}: move_to needs {n} joint positions, got {len(target)}")
+        integral = [0.0] * n
+        t = 0.0
+        wall0 = time.monotonic()
+        next_wall = wall0
+        settled = 0
+        while True:
+            st = self.read()
+            q = [st[f"q{j}_rad"] for j in self.joints]
+            dq = [st[f"dq{j}_rad_s"] for j in self.joints]
+            err = [target[a] - q[a] for a in range(n)]
+            if all(abs(e) <= tol_rad for e in err) and all(abs(w) <= self.MOVE_SETTLE_RAD_S
+                                                           for w in dq):
+                settled += 1
+                if settled >= 3:
+                    self.apply({f"tau{j}_nm": 0.0 for j in self.joints})
+                    return q
+            else:
+                settled = 0
+            now = clock() if clock is not None else (t if step is not None
+                                                     else time.monotonic() - wall0)
+            if now > timeout_s:
+                self.apply({f"tau{j}_nm": 0.0 for j in self.joints})
+                raise DeviceTimeoutError(self.name, "move_to: joints at "
+                                         + ", ".join(f"{v:+.4f}" for v in q) + " rad, not within "
+                                         f"{tol_rad:g} rad of the target after {timeout_s:g} s")
+            cmd = {}
+            for a, j in enumerate(self.joints):
+                lim = self.MOVE_TAU_MAX_NM[a]
+                integral[a] = max(-lim, min(lim, integral[a] + self.MOVE_KI[a] * err[a]
+                                            * period_s))
+                tau = self.MOVE_KP[a] * err[a] - self.MOVE_KD[a] * dq[a] + integral[a]
+                cmd[f"tau{j}_nm"] = max(-lim, min(lim, tau))
+            self.apply(cmd)
+            t += period_s
+            if step is not None:
+                step(period_s)
+            else:
+                next_wall += period_s
+                pause = next_wall - time.monotonic()
+                if pause > 0:
+                    time.sleep(pause)
+
     # safety -------------------------------------------------------------------------------
     def _check(self) -> None:
+        for warning in self.card.warnings():
+            self.emit("drive_warning", warning)
         alarms = self.card.alarms()
         if alarms:
             self._trip("; ".join(alarms))
@@ -193,10 +275,12 @@ class ScaraArm(Device):
                            f"({self.card.counts_to_rad(axis, st.position_counts):+.3f} rad)")
 
     def _trip(self, reason: str, *, raise_stop: bool = True) -> None:
-        self.card.kill()
+        confirmed = self.card.kill()
         self.applied_nm = [0.0] * len(self.joints)
         if not self._tripped:
             self._tripped = reason
-            self.emit("safety_stop", f"torque off on every axis: {reason}", reason=reason)
+            what = "torque off on every axis" if confirmed else \
+                f"quick stop not confirmed by the card; {self.card.fallback_stop()}"
+            self.emit("safety_stop", f"{what}: {reason}", reason=reason, confirmed=confirmed)
         if raise_stop:
             raise SafetyStop(self.name, reason)

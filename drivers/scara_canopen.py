@@ -1,183 +1,346 @@
 """The SCARA arm on a CAN motion card: CiA 402 servo drives driven with ``canopen`` over python-can
-in cyclic synchronous torque mode, one SYNC per control period.
+in cyclic synchronous torque mode.
 
 Device strings:
-  scara+canopen://INTERFACE/CHANNEL?nodes=1,2    e.g. socketcan/can0 (python-can interface/channel)
-  scara+fake://?nodes=1,2                        the same driver against simulated CiA 402 drives
-                                                 (``drivers.scara_drive_sim``) on a private virtual
-                                                 bus, backed by the plant passed as ``plant=``
-Query: ``nodes`` (node id per joint, waist first), ``bitrate``, ``heartbeat_ms`` (producer time
-written to 0x1017, default 100), ``heartbeat_timeout_s`` (consumer: a node silent this long
-stops the arm; default 0.5 s, 1.0 s for the fake), ``tpdo_timeout_s`` (wait for the TPDOs
-answering a SYNC, default 0.5), ``fe_window_rad`` / ``fe_timeout_ms`` (drive following-error
-monitor 0x6065 / 0x6066, default 0.5 rad / 100 ms), fake only: ``sync_timeout_s`` (drive-side
-SYNC watchdog, default 2.0, 0 = off).
+  scara+canopen://INTERFACE/CHANNEL?nodes=1,2   any python-can interface and channel, the channel
+                                                verbatim: socketcan/can0, pcan/PCAN_USBBUS1,
+                                                slcan//dev/ttyACM0@115200, kvaser/0, virtual/arm0
+  scara+fake://?nodes=1,2                       the same driver against simulated CiA 402 drives
+                                                (``drivers.scara_drive_sim``) on a private virtual
+                                                bus, backed by the plant passed as ``plant=``
+Query keys (per-joint values as ``a,b`` or one value for both; unknown keys are an error):
+  nodes              node id per joint, waist first (default 1,2)
+  eds                EDS/DCF file (one for both nodes, or one per node), read by canopen.import_od
+  can.KEY            passed to python-can's Bus (e.g. can.bitrate=500000, can.fd=true); bitrate=
+                     is kept as a shorthand
+  sync               ``exchange`` (one SYNC per exchange: lockstep, deterministic) or ``timer``
+                     (SYNC from canopen's network.sync.start every sync_period_s, jitter recorded);
+                     default: timer unless the run's clock is lockstep or the device is the fake
+  sync_period_s      timer SYNC period (default 0.005)
+  heartbeat_ms       producer time written to each drive's 0x1017 (default 100)
+  heartbeat_timeout_s  a drive silent this long stops the arm (default 0.5; 1.0 for the fake)
+  host_id            the host's node id for its heartbeat (default 127)
+  host_heartbeat_ms  host heartbeat period (default 100)
+  host_timeout_ms    consumer time written to each drive's 0x1016 for the host (default 500;
+                     1000 for the fake): a drive that hears no host heartbeat this long reacts
+                     by 0x6007
+  abort_option       0x6007 abort-connection option code written (default 3 = quick stop)
+  tpdo_timeout_s     wait for the TPDOs answering a SYNC (default 0.5)
+  counts_per_rev     position units per joint turn (overrides 0x608F/0x6091/0x6092)
+  velocity_unit      unit of 0x606C: inc/s (position units/s), rpm (motor), rad/s (overrides
+                     0x60A9)
+  rated_torque_mnm   overrides 0x6076
+  q_min_rad, q_max_rad  software position limits: written to 0x607D, checked on the host
+  max_speed_rad_s    written to 0x6080 (motor rpm) and 0x607F, checked on the host
+  max_torque_nm      written to 0x6072 (‰ of rated torque)
+  fe_window_rad, fe_timeout_ms  following-error check (default 0.5 rad / 100 ms): written to
+                     0x6065/0x6066 only in modes that honour them (not CST); in CST on the host
+  emcy_warn          EMCY codes taken as warnings even with the generic error bit (e.g. 0x4210)
+  homing_method      0x6098 method per joint (default 35; 37, 1-14, 17-30, 33, 34)
+  homing_timeout_s   (default 30)
+  reset_faults       1: open() resets drives found in FAULT (default 0: open fails)
+  can_log            write a python-can log (.asc/.blf/.log/.csv by suffix) of every frame
+  plant_step_s       fake only: the simulated drives step the plant at each SYNC (standalone use)
 
 Cycle (``exchange``): RPDO1 per node (controlword 0x6040, target torque 0x6071, position demand
 0x607A) → SYNC → each drive latches its RPDO, applies the torque and answers TPDO1 (statusword
-0x6041, mode display 0x6061, position 0x6064) and TPDO2 (velocity 0x606C, digital inputs 0x60FD);
-``exchange`` returns once every TPDO of that SYNC has arrived, so a lockstep run is deterministic.
-Feedback is latched at SYNC, torque applied at SYNC: as on a real CST drive, the loop has one
-period of transport delay (the state read at tick k was sampled at the SYNC of tick k−1).
+0x6041, mode display 0x6061, position 0x6064) and TPDO2 (velocity 0x606C, digital inputs 0x60FD).
+In ``exchange`` mode it returns once every TPDO of that SYNC has arrived (a lockstep run is
+deterministic; one period of transport delay, as on a real CST drive). In ``timer`` mode it queues
+the RPDOs for the next timer SYNC and returns the latest feedback (stale beyond tpdo_timeout_s is
+an error).
+
+Protection on the drive side: the host produces a heartbeat; every drive consumes it (0x1016) and
+quick-stops when it stops (0x6007); in timer mode the heartbeat stops when the control loop has not
+exchanged for host_timeout_ms. Bus-off and error-passive (error frames, ``bus.state``) end the run
+with SafetyStop naming them.
 """
 
 from __future__ import annotations
 
+import collections
 import itertools
 import logging
 import math
+import struct
 import threading
 import time
 from collections.abc import Callable
-from typing import Any
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, ClassVar
+from urllib.parse import unquote
 
+import can
 import canopen
-from canopen import objectdictionary as od
-from canopen.profiles.p402 import State402
 
+from drivers import cia402 as c
 from drivers.base import DeviceURL
-from drivers.errors import DeviceError
+from drivers.cia402 import State402, state_of
+from drivers.errors import DeviceOpenError, DeviceOperationError, DeviceTimeoutError
 from drivers.motion_card import AxisStatus, MotionCard, ScaraArm
 
 log = logging.getLogger(__name__)
 
-# CiA 402 objects used on the wire ---------------------------------------------------------
-CONTROLWORD, STATUSWORD = 0x6040, 0x6041
-MODES_OF_OPERATION, MODES_DISPLAY = 0x6060, 0x6061
-POSITION_ACTUAL, VELOCITY_ACTUAL = 0x6064, 0x606C
-FOLLOWING_ERROR_WINDOW, FOLLOWING_ERROR_TIMEOUT = 0x6065, 0x6066
-TARGET_TORQUE, MAX_TORQUE, RATED_TORQUE = 0x6071, 0x6072, 0x6076
-TARGET_POSITION, HOME_OFFSET, HOMING_METHOD = 0x607A, 0x607C, 0x6098
-ENCODER_RESOLUTION, DIGITAL_INPUTS, SUPPORTED_MODES = 0x608F, 0x60FD, 0x6502
-CST_MODE, HOMING_MODE = 10, 6
-DI_NEG_LIMIT, DI_POS_LIMIT, DI_HOME = 1 << 0, 1 << 1, 1 << 2  # CiA 402 0x60FD bits
-SW_INTERNAL_LIMIT, SW_HOMING_ATTAINED, SW_HOMING_ERROR = 1 << 11, 1 << 12, 1 << 13
-CW_HOMING_START = 0x10
-RPDO1_MAP = (CONTROLWORD, TARGET_TORQUE, TARGET_POSITION)
-TPDO1_MAP = (STATUSWORD, MODES_DISPLAY, POSITION_ACTUAL)
-TPDO2_MAP = (VELOCITY_ACTUAL, DIGITAL_INPUTS)
-
-EMCY_TEXT = {0x8611: "following error", 0x8100: "SYNC lost", 0x8130: "heartbeat"}
+RPDO1_MAP = (c.CONTROLWORD, c.TARGET_TORQUE, c.TARGET_POSITION)
+TPDO1_MAP = (c.STATUSWORD, c.MODES_OF_OPERATION_DISPLAY, c.POSITION_ACTUAL_VALUE)
+TPDO2_MAP = (c.VELOCITY_ACTUAL_VALUE, c.DIGITAL_INPUTS)
+# socketcan error-frame classes (linux/can/error.h), as python-can hands them over
+CAN_ERR_CRTL, CAN_ERR_BUSOFF = 0x00000004, 0x00000040
+CAN_ERR_CRTL_RX_PASSIVE, CAN_ERR_CRTL_TX_PASSIVE = 0x10, 0x20
 
 
-def _var(name: str, index: int, subindex: int, data_type: int, access: str = "rw",
-         default: int | None = None, pdo: bool = False) -> od.ODVariable:
-    v = od.ODVariable(name, index, subindex)
-    v.data_type, v.access_type, v.default, v.pdo_mappable = data_type, access, default, pdo
-    return v
+class DeviceStringError(DeviceOpenError, ValueError):
+    """A bad device string (also a ValueError, as the factory's callers expect)."""
 
 
-def _record(name: str, index: int, members: list[od.ODVariable]) -> od.ODRecord:
-    rec = od.ODRecord(name, index)
-    for m in members:
-        rec.add_member(m)
-    return rec
+def __getattr__(name: str) -> Any:  # old names, kept for importers of this module
+    if name == "cia402_object_dictionary":
+        return c.cia402_object_dictionary
+    raise AttributeError(name)
 
 
-def cia402_object_dictionary(node_id: int, *, counts_per_rev: int = 4000,
-                             rated_torque_mnm: int = 1000, max_torque_permille: int = 1000) \
-        -> od.ObjectDictionary:
-    """The objects of a CiA 402 torque drive this driver uses (for both the master's RemoteNode
-    and the simulated drive's LocalNode). Defaults are what a drive reports before configuration.
+# options ------------------------------------------------------------------------------------------
+def _pair_of(raw: str, conv: Callable[[str], Any]) -> tuple[Any, Any]:
+    parts = [p.strip() for p in raw.split(",") if p.strip()]
+    if len(parts) == 1:
+        parts *= 2
+    if len(parts) != 2:
+        raise ValueError("expects one value or two (waist,elbow)")
+    return conv(parts[0]), conv(parts[1])
+
+
+def _int_any(s: str) -> int:
+    return int(s, 0)
+
+
+@dataclass
+class Cia402Options:
+    """Everything the device string can set (see the module docstring); defaults once, here."""
+
+    nodes: tuple[int, int] = (1, 2)
+    eds: tuple[str, str] | None = None
+    sync: str = ""
+    sync_period_s: float = 0.005
+    heartbeat_ms: int = 100
+    heartbeat_timeout_s: float = 0.5
+    host_id: int = 127
+    host_heartbeat_ms: int = 100
+    host_timeout_ms: int = 500
+    abort_option: int = c.ABORT_QUICK_STOP
+    tpdo_timeout_s: float = 0.5
+    counts_per_rev: tuple[float, float] | None = None
+    velocity_unit: str = ""
+    rated_torque_mnm: tuple[int, int] | None = None
+    q_min_rad: tuple[float, float] | None = None
+    q_max_rad: tuple[float, float] | None = None
+    max_speed_rad_s: tuple[float, float] | None = None
+    max_torque_nm: tuple[float, float] | None = None
+    fe_window_rad: float = 0.5
+    fe_timeout_ms: int = 100
+    emcy_warn: frozenset[int] = frozenset()
+    homing_method: tuple[int, int] = (35, 35)
+    homing_timeout_s: float = 30.0
+    reset_faults: bool = False
+    can_log: str = ""
+    plant_step_s: float = 0.0
+    bus_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    PAIRS: ClassVar[dict[str, Callable[[str], Any]]] = {
+        "nodes": _int_any, "eds": str, "counts_per_rev": float, "rated_torque_mnm": int,
+        "q_min_rad": float, "q_max_rad": float, "max_speed_rad_s": float,
+        "max_torque_nm": float, "homing_method": int}
+
+    @classmethod
+    def from_url(cls, url: DeviceURL, *, fake: bool) -> Cia402Options:
+        o = cls(heartbeat_timeout_s=1.0 if fake else 0.5, host_timeout_ms=1000 if fake else 500)
+        known = {f.name for f in fields(cls)} - {"bus_kwargs"}
+        for key, raw in url.query.items():
+            try:
+                if key.startswith("can."):
+                    o.bus_kwargs[key[4:]] = _can_value(raw)
+                elif key == "bitrate":
+                    o.bus_kwargs["bitrate"] = int(float(raw))
+                elif key not in known or (key == "plant_step_s" and not fake):
+                    raise ValueError(f"unknown key (known: {', '.join(sorted(known))}, can.*)")
+                elif key in cls.PAIRS:
+                    setattr(o, key, _pair_of(raw, cls.PAIRS[key]))
+                elif key == "emcy_warn":
+                    o.emcy_warn = frozenset(int(v, 16 if not v.startswith("0x") else 0)
+                                            for v in raw.split(",") if v.strip())
+                elif key == "reset_faults":
+                    o.reset_faults = raw.lower() in ("1", "true", "yes", "on")
+                elif key in ("sync", "velocity_unit", "can_log"):
+                    setattr(o, key, raw)
+                elif isinstance(getattr(o, key), int):
+                    setattr(o, key, int(float(raw)))
+                else:
+                    setattr(o, key, float(raw))
+            except ValueError as exc:
+                why = "must be node ids such as 1,2" if key == "nodes" else str(exc)
+                raise DeviceStringError(url.raw, f"{key}={raw!r}: {why}") from None
+        if len(set(o.nodes)) != 2 or not all(1 <= n <= 127 for n in o.nodes):
+            raise DeviceStringError(url.raw, "nodes must be two distinct CANopen node ids 1..127 "
+                                             "(waist, elbow)")
+        if o.host_id in o.nodes or not 1 <= o.host_id <= 127:
+            raise DeviceStringError(url.raw, f"host_id={o.host_id} must be 1..127 and not a drive")
+        if o.sync not in ("", "exchange", "timer"):
+            raise DeviceStringError(url.raw, f"sync={o.sync!r} must be exchange or timer")
+        if o.velocity_unit not in ("", "inc/s", "rpm", "rad/s"):
+            raise DeviceStringError(url.raw, f"velocity_unit={o.velocity_unit!r} must be inc/s, "
+                                             "rpm or rad/s")
+        return o
+
+
+def _can_value(raw: str) -> Any:
+    low = raw.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for conv in (int, float):
+        try:
+            return conv(raw)
+        except ValueError:
+            pass
+    return raw
+
+
+def parse_interface_channel(raw: str) -> tuple[str, str]:
+    """(interface, channel) of ``scheme://INTERFACE/CHANNEL?…``, the channel verbatim."""
+    rest = raw.split("://", 1)[1].split("?", 1)[0].split("#", 1)[0]
+    interface, _, channel = rest.partition("/")
+    return interface.lower(), unquote(channel)
+
+
+# the bus tap: one place every frame passes (CAN log, error frames) -----------------------------
+class TapBus(can.BusABC):
+    """A python-can bus wrapping another: every frame sent or received passes ``listeners``
+    (a CAN log of the run, the bus-state watcher). Periodic sends (SYNC, heartbeat) run as
+    python-can's thread-based tasks over ``send``, so they are logged too.
     """
-    d = od.ObjectDictionary()
-    d.node_id = node_id
-    u8, u16, u32, i8, i16, i32 = (od.UNSIGNED8, od.UNSIGNED16, od.UNSIGNED32, od.INTEGER8,
-                                  od.INTEGER16, od.INTEGER32)
-    d.add_object(_var("Device type", 0x1000, 0, u32, "ro", 0x00020192))  # profile 402, servo
-    d.add_object(_var("Error register", 0x1001, 0, u8, "ro", 0))
-    d.add_object(_var("Communication cycle period", 0x1006, 0, u32, "rw", 0))
-    d.add_object(_var("Producer heartbeat time", 0x1017, 0, u16, "rw", 0))
-    for n, (com, mapping, base) in enumerate([(0x1400, 0x1600, 0x200), (0x1800, 0x1A00, 0x180),
-                                             (0x1801, 0x1A01, 0x280)]):
-        kind = "RPDO" if com < 0x1800 else "TPDO"
-        num = 1 if n < 2 else 2
-        d.add_object(_record(f"{kind}{num} communication", com, [
-            _var("Highest sub-index", com, 0, u8, "ro", 5),
-            _var("COB-ID", com, 1, u32, "rw", (base + node_id) | 0x80000000),
-            _var("Transmission type", com, 2, u8, "rw", 255),
-            _var("Inhibit time", com, 3, u16, "rw", 0),
-            _var("Event timer", com, 5, u16, "rw", 0)]))
-        d.add_object(_record(f"{kind}{num} mapping", mapping,
-                             [_var("Number of entries", mapping, 0, u8, "rw", 0)]
-                             + [_var(f"Entry {i}", mapping, i, u32, "rw", 0) for i in range(1, 9)]))
-    d.add_object(_var("Error code", 0x603F, 0, u16, "ro", 0, pdo=True))
-    d.add_object(_var("Controlword", CONTROLWORD, 0, u16, "rw", 0, pdo=True))
-    d.add_object(_var("Statusword", STATUSWORD, 0, u16, "ro", 0, pdo=True))
-    d.add_object(_var("Quick stop option code", 0x605A, 0, i16, "rw", 6))
-    d.add_object(_var("Modes of operation", MODES_OF_OPERATION, 0, i8, "rw", 0, pdo=True))
-    d.add_object(_var("Modes of operation display", MODES_DISPLAY, 0, i8, "ro", 0, pdo=True))
-    d.add_object(_var("Position actual value", POSITION_ACTUAL, 0, i32, "ro", 0, pdo=True))
-    d.add_object(_var("Following error window", FOLLOWING_ERROR_WINDOW, 0, u32, "rw",
-                      0xFFFFFFFF))
-    d.add_object(_var("Following error time out", FOLLOWING_ERROR_TIMEOUT, 0, u16, "rw", 100))
-    d.add_object(_var("Velocity actual value", VELOCITY_ACTUAL, 0, i32, "ro", 0, pdo=True))
-    d.add_object(_var("Target torque", TARGET_TORQUE, 0, i16, "rw", 0, pdo=True))
-    d.add_object(_var("Max torque", MAX_TORQUE, 0, u16, "rw", max_torque_permille))
-    d.add_object(_var("Motor rated torque", RATED_TORQUE, 0, u32, "ro", rated_torque_mnm))
-    d.add_object(_var("Torque actual value", 0x6077, 0, i16, "ro", 0, pdo=True))
-    d.add_object(_var("Target position", TARGET_POSITION, 0, i32, "rw", 0, pdo=True))
-    d.add_object(_var("Home offset", HOME_OFFSET, 0, i32, "rw", 0))
-    d.add_object(_record("Position encoder resolution", ENCODER_RESOLUTION, [
-        _var("Highest sub-index", ENCODER_RESOLUTION, 0, u8, "ro", 2),
-        _var("Encoder increments", ENCODER_RESOLUTION, 1, u32, "rw", counts_per_rev),
-        _var("Motor revolutions", ENCODER_RESOLUTION, 2, u32, "rw", 1)]))
-    d.add_object(_var("Homing method", HOMING_METHOD, 0, i8, "rw", 35))
-    d.add_object(_var("Digital inputs", DIGITAL_INPUTS, 0, u32, "ro", 0, pdo=True))
-    d.add_object(_var("Supported drive modes", SUPPORTED_MODES, 0, u32, "ro",
-                      (1 << 9) | (1 << 5)))  # CST and homing
-    return d
+
+    def __init__(self, inner: can.BusABC) -> None:
+        self.inner = inner
+        self.listeners: list[can.Listener] = []
+        self.tx_listeners: list[can.Listener] = []
+        super().__init__(channel=getattr(inner, "channel_info", "tap"))
+        self.channel_info = f"tap({inner.channel_info})"
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+        if self.tx_listeners:
+            out = can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
+                              is_extended_id=msg.is_extended_id, data=msg.data,
+                              is_remote_frame=msg.is_remote_frame, is_rx=False,
+                              channel=msg.channel, dlc=msg.dlc)
+            for lst in list(self.tx_listeners):
+                lst.on_message_received(out)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        msg = self.inner.recv(timeout)
+        if msg is not None:
+            for lst in list(self.listeners):
+                lst.on_message_received(msg)
+        return msg, True
+
+    @property
+    def state(self) -> can.BusState:
+        return self.inner.state
+
+    @state.setter
+    def state(self, new_state: can.BusState) -> None:
+        self.inner.state = new_state
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        self.inner.shutdown()
 
 
-def state_of(statusword: int) -> str:
-    """CiA 402 state name of a statusword (canopen's table)."""
-    for name, (mask, bits) in State402.SW_MASK.items():
-        if statusword & mask == bits:
-            return name
-    return "UNKNOWN"
+class _BusWatch(can.Listener):
+    """Error frames: bus-off and error-passive (socketcan classes; other interfaces map to them)."""
+
+    def __init__(self, on_problem: Callable[[str], None]) -> None:
+        self.on_problem = on_problem
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if not msg.is_error_frame:
+            return
+        cls = msg.arbitration_id
+        if cls & CAN_ERR_BUSOFF:
+            self.on_problem(f"CAN bus-off (error frame 0x{cls:08X})")
+        elif cls & CAN_ERR_CRTL and len(msg.data) > 1 \
+                and msg.data[1] & (CAN_ERR_CRTL_RX_PASSIVE | CAN_ERR_CRTL_TX_PASSIVE):
+            side = "tx" if msg.data[1] & CAN_ERR_CRTL_TX_PASSIVE else "rx"
+            self.on_problem(f"CAN controller error-passive ({side}, error frame 0x{cls:08X})")
 
 
+# the card ----------------------------------------------------------------------------------------
 class _Axis:
     """Master-side bookkeeping of one drive."""
 
     def __init__(self, node: canopen.RemoteNode) -> None:
         self.node = node
+        self.nid = int(node.id or 0)
         self.controlword = 0
         self.torque_raw = 0
         self.demand_counts: int | None = None
-        self.unit_nm = 1e-3          # N·m per target-torque unit (0x6076 / 1000 mNm)
+        self.demand_rad: float | None = None
+        self.fe_since_s: float | None = None
+        self.unit_nm = 1e-3          # N·m at the joint per target-torque unit
         self.max_raw = 1000
-        self.counts_per_rev = 4000
-        self.fb: dict[int, int] = {STATUSWORD: 0, MODES_DISPLAY: 0, POSITION_ACTUAL: 0,
-                                   VELOCITY_ACTUAL: 0, DIGITAL_INPUTS: 0}
-        self.got = [False, False]
+        self.units_per_rev = 4000.0  # position units per joint turn
+        self.vel_to_units = 1.0      # position units/s per 0x606C unit (1.0: inc/s, exact)
+        self.quick_stop_code = 6
+        self.fb: dict[int, int] = {c.STATUSWORD: 0, c.MODES_OF_OPERATION_DISPLAY: 0,
+                                   c.POSITION_ACTUAL_VALUE: 0, c.VELOCITY_ACTUAL_VALUE: 0,
+                                   c.DIGITAL_INPUTS: 0}
+        self.rx = [0, 0]             # TPDO1 / TPDO2 receptions
+        self.rx_wall = 0.0           # monotonic time of the last TPDO
         self.bootup = threading.Event()
+        self.last_heartbeat: float | None = None   # host monotonic time (bus timestamps vary)
         self.last_emcy: canopen.emcy.EmcyError | None = None
 
 
 class Cia402Card(MotionCard):
-    """A motion card made of CiA 402 drives on one CAN network (one node per axis)."""
+    """A motion card made of CiA 402 drives on one CAN network (one node per axis).
 
-    def __init__(self, name: str, node_ids: list[int], *, bus_kwargs: dict[str, Any],
-                 heartbeat_ms: int = 100, heartbeat_timeout_s: float = 0.5,
-                 tpdo_timeout_s: float = 0.5, boot_timeout_s: float = 2.0,
-                 fe_window_rad: float = 0.5, fe_timeout_ms: int = 100,
+    State changes wait by time and statusword as canopen's ``BaseNode402`` does; the timeouts are
+    class attributes (tests shrink them).
+    """
+
+    TIMEOUT_RESET_FAULT = 0.4           # [s] canopen BaseNode402's values
+    TIMEOUT_SWITCH_OP_MODE = 0.5
+    TIMEOUT_SWITCH_STATE_FINAL = 0.8
+    TIMEOUT_SWITCH_STATE_SINGLE = 0.4
+    TIMEOUT_BOOT = 2.0
+    TIMEOUT_QUICK_STOP = 0.2            # wait for a quick stop to show in the statusword
+    POLL_S = 0.001                      # pause between polls (paces SYNC in exchange mode)
+
+    def __init__(self, name: str, opts: Cia402Options, *, bus_kwargs: dict[str, Any],
+                 clock: Any = None, lockstep: bool = True,
                  on_close: Callable[[], None] | None = None) -> None:
         self.name = name
-        self.node_ids = list(node_ids)
+        self.opts = opts
+        self.node_ids = list(opts.nodes)
         self.bus_kwargs = bus_kwargs
-        self.heartbeat_ms = int(heartbeat_ms)
-        self.heartbeat_timeout_s = heartbeat_timeout_s
-        self.tpdo_timeout_s = tpdo_timeout_s
-        self.boot_timeout_s = boot_timeout_s
-        self.fe_window_rad = fe_window_rad
-        self.fe_timeout_ms = int(fe_timeout_ms)
+        self.clock = clock
+        self.timer_sync = opts.sync == "timer" or (opts.sync == "" and not lockstep)
         self.on_close = on_close
+        # kept as attributes for callers that read them
+        self.heartbeat_timeout_s = opts.heartbeat_timeout_s
+        self.tpdo_timeout_s = opts.tpdo_timeout_s
         self.network: canopen.Network | None = None
+        self.tap: TapBus | None = None
         self.axes: list[_Axis] = []
         self._cond = threading.Condition()
         self._alarms: list[str] = []
+        self._warnings: list[str] = []
+        self._bus_problem = ""
         self._monitoring = False
+        self._hb_stop = threading.Event()
+        self._hb_thread: threading.Thread | None = None
+        self._last_exchange = 0.0
+        self._sync_stamps: collections.deque[float] = collections.deque(maxlen=200_000)
+        self._log_writer: Any = None
         self.cycles = 0
         self.tpdo_timeouts = 0
 
@@ -185,102 +348,286 @@ class Cia402Card(MotionCard):
     def n_axes(self) -> int:
         return len(self.node_ids)
 
-    # start-up -----------------------------------------------------------------------------
-    def open(self) -> None:
-        net = canopen.Network()
-        net.NOTIFIER_CYCLE = 0.05  # lets close() join the receive thread quickly
+    def _now(self) -> float:
+        return float(self.clock.now()) if self.clock is not None else time.monotonic()
+
+    # connection -----------------------------------------------------------------------------
+    def connect(self) -> canopen.Network:
+        """Open the bus (through the tap) and add the nodes, without touching them.
+
+        :raises DeviceOpenError: the bus or an EDS/DCF cannot be opened.
+        """
         try:
-            net.connect(**self.bus_kwargs)
+            inner = can.Bus(**self.bus_kwargs)
         except Exception as exc:
-            raise DeviceError(self.name, f"cannot open CAN bus {self.bus_kwargs}: {exc}") from None
+            raise DeviceOpenError(self.name, f"cannot open CAN bus {self.bus_kwargs}: {exc}") \
+                from None
+        self.tap = TapBus(inner)
+        self.tap.listeners.append(_BusWatch(self._on_bus_problem))
+        net = canopen.Network(self.tap)
+        net.NOTIFIER_CYCLE = 0.05  # lets close() join the receive thread quickly
+        net.connect()
         self.network = net
+        if self.opts.can_log:
+            self.start_can_log(self.opts.can_log)
         self.axes = []
+        for k, nid in enumerate(self.node_ids):
+            if self.opts.eds:
+                path = self.opts.eds[k]
+                try:
+                    odict = canopen.import_od(path, nid)
+                except Exception as exc:
+                    raise DeviceOpenError(self.name, f"node {nid}: cannot read EDS/DCF {path}: "
+                                                     f"{exc}") from None
+            else:
+                odict = c.cia402_object_dictionary(nid)
+            node = canopen.RemoteNode(nid, odict)
+            net.add_node(node)
+            ax = _Axis(node)
+            node.nmt.add_heartbeat_callback(self._heartbeat_callback(ax))
+            node.emcy.add_callback(self._emcy_callback(ax))
+            self.axes.append(ax)
+        return net
+
+    def open(self) -> None:
+        """Boot, configure and enable every drive.
+
+        :raises DeviceOpenError: no bus, no boot-up, wrong device, implausible units, a mode or
+            state that cannot be reached.
+        """
+        self.connect()
         try:
-            for nid in self.node_ids:
-                node = canopen.RemoteNode(nid, cia402_object_dictionary(nid))
-                net.add_node(node)
-                ax = _Axis(node)
-                node.nmt.add_heartbeat_callback(self._bootup_callback(ax))
-                node.emcy.add_callback(self._emcy_callback(ax))
-                self.axes.append(ax)
             for ax in self.axes:          # NMT reset communication → boot-up → PRE-OPERATIONAL
                 ax.bootup.clear()
                 ax.node.nmt.state = "RESET COMMUNICATION"
-                if not ax.bootup.wait(self.boot_timeout_s):
-                    raise DeviceError(self.name, f"node {ax.node.id}: no boot-up message within "
-                                                 f"{self.boot_timeout_s:g} s")
-            for ax in self.axes:
-                self._configure(ax)
-            self.counts_per_rev = tuple(ax.counts_per_rev for ax in self.axes)
+                if not ax.bootup.wait(self.TIMEOUT_BOOT):
+                    raise DeviceOpenError(self.name, f"node {ax.nid}: no boot-up message within "
+                                                     f"{self.TIMEOUT_BOOT:g} s")
+            self._start_host_heartbeat()
+            for k, ax in enumerate(self.axes):
+                self._configure(k, ax)
+            self.counts_per_rev = tuple(ax.units_per_rev for ax in self.axes)
             for ax in self.axes:
                 ax.node.nmt.state = "OPERATIONAL"
+            if self.timer_sync:
+                assert self.network is not None
+                self.network.sync.start(self.opts.sync_period_s)
             self._monitoring = True
-            self.exchange()
+            self._cycle()
             for axis in range(self.n_axes):
+                if self.opts.reset_faults and state_of(self.axes[axis].fb[c.STATUSWORD]) in (
+                        "FAULT", "FAULT REACTION ACTIVE"):
+                    self.reset_fault(axis)
                 self.enable(axis)
+        except DeviceOperationError as exc:
+            self._disconnect()
+            raise DeviceOpenError(self.name, exc.message) from None
         except Exception:
             self._disconnect()
             raise
 
-    def _sdo_read(self, ax: _Axis, index: int, sub: int | None = None) -> int:
+    # SDO helpers (raw: work whether or not the object is in the node's dictionary) ----------------
+    def _sdo_read(self, ax: _Axis, index: int, sub: int = 0, fmt: str = "<I") -> int:
+        """:raises DeviceOperationError: the drive aborts or does not answer."""
         try:
-            var = ax.node.sdo[index] if sub is None else ax.node.sdo[index][sub]
-            return int(var.raw)
+            data = ax.node.sdo.upload(index, sub)
+            size = struct.calcsize(fmt)
+            return int(struct.unpack(fmt, bytes(data[:size]).ljust(size, b"\0"))[0])
         except Exception as exc:
-            raise DeviceError(self.name, f"node {ax.node.id}: SDO read 0x{index:04X}"
-                                         f"{'' if sub is None else f':{sub}'} failed: {exc}") \
-                from None
+            raise DeviceOperationError(self.name, f"node {ax.nid}: SDO read 0x{index:04X}:{sub} "
+                                                  f"failed: {exc}") from None
 
-    def _sdo_write(self, ax: _Axis, index: int, value: int) -> None:
+    def _sdo_try(self, ax: _Axis, index: int, sub: int = 0, fmt: str = "<I") -> int | None:
         try:
-            ax.node.sdo[index].raw = value
+            return self._sdo_read(ax, index, sub, fmt)
+        except DeviceOperationError:
+            return None
+
+    def _sdo_write(self, ax: _Axis, index: int, value: int, sub: int = 0, fmt: str = "<I") -> None:
+        """:raises DeviceOperationError: the drive aborts or does not answer."""
+        try:
+            ax.node.sdo.download(index, sub, struct.pack(fmt, value))
         except Exception as exc:
-            raise DeviceError(self.name, f"node {ax.node.id}: SDO write 0x{index:04X} = {value} "
-                                         f"failed: {exc}") from None
+            raise DeviceOperationError(self.name, f"node {ax.nid}: SDO write 0x{index:04X}:{sub} "
+                                                  f"= {value} failed: {exc}") from None
 
-    def _configure(self, ax: _Axis) -> None:
-        nid = ax.node.id or 0
-        dtype = self._sdo_read(ax, 0x1000)
-        if dtype & 0xFFFF != 402:
-            raise DeviceError(self.name, f"node {nid}: device type 0x{dtype:08X} is not a CiA 402 "
-                                         "drive")
-        if not self._sdo_read(ax, SUPPORTED_MODES) & (1 << 9):
-            raise DeviceError(self.name, f"node {nid}: drive does not support cyclic synchronous "
-                                         "torque mode (0x6502 bit 9)")
-        inc = self._sdo_read(ax, ENCODER_RESOLUTION, 1)
-        revs = self._sdo_read(ax, ENCODER_RESOLUTION, 2) or 1
-        ax.counts_per_rev = max(1, inc // revs)
-        rated_mnm = self._sdo_read(ax, RATED_TORQUE)
-        ax.unit_nm = rated_mnm / 1e6
-        ax.max_raw = min(32767, self._sdo_read(ax, MAX_TORQUE))
-        self._sdo_write(ax, 0x1017, self.heartbeat_ms)
-        window = round(self.fe_window_rad * ax.counts_per_rev / (2 * math.pi))
-        self._sdo_write(ax, FOLLOWING_ERROR_WINDOW, window)
-        self._sdo_write(ax, FOLLOWING_ERROR_TIMEOUT, self.fe_timeout_ms)
+    def _refuse(self, ax: _Axis, what: str) -> DeviceOpenError:
+        return DeviceOpenError(self.name, f"node {ax.nid}: {what}")
+
+    # units -------------------------------------------------------------------------------------
+    def _read_units(self, k: int, ax: _Axis) -> None:
+        o = self.opts
+        gear_m = self._sdo_try(ax, c.GEAR_RATIO, 1)
+        gear_s = self._sdo_try(ax, c.GEAR_RATIO, 2)
+        gear = (gear_m / gear_s) if gear_m and gear_s else 1.0
+        if gear_m is not None and (not gear_m or not gear_s or not 1e-3 <= gear <= 1e4):
+            raise self._refuse(ax, f"0x6091 gear ratio {gear_m}/{gear_s} is implausible "
+                                   "(expected 0.001..10000 motor turns per joint turn)")
+        if o.counts_per_rev is not None:
+            ax.units_per_rev = float(o.counts_per_rev[k])
+        else:
+            feed = self._sdo_try(ax, c.FEED_CONSTANT, 1)
+            feed_rev = self._sdo_try(ax, c.FEED_CONSTANT, 2)
+            inc = self._sdo_try(ax, c.POSITION_ENCODER_RESOLUTION, 1)
+            revs = self._sdo_try(ax, c.POSITION_ENCODER_RESOLUTION, 2)
+            if feed is not None and feed_rev:
+                ax.units_per_rev = feed / feed_rev
+                what = f"0x6092 feed constant {feed}/{feed_rev}"
+            elif inc is None or revs is None:
+                raise self._refuse(ax, "0x608F position encoder resolution cannot be read; give "
+                                       "counts_per_rev= (position units per joint turn) in the "
+                                       "device string")
+            else:
+                if not revs or not 16 <= inc / revs <= 2**30:
+                    raise self._refuse(ax, f"0x608F position encoder resolution {inc}/{revs} is "
+                                           f"implausible (expected 16..2^30 increments per "
+                                           "revolution); give counts_per_rev= to override")
+                ax.units_per_rev = inc / revs * gear
+                what = f"0x608F {inc}/{revs} × 0x6091 gear {gear:g}"
+            if not 16 <= ax.units_per_rev <= 2**30:
+                raise self._refuse(ax, f"{what} gives {ax.units_per_rev:g} position units per "
+                                       "joint turn, implausible; give counts_per_rev= to override")
+        unit = o.velocity_unit
+        if not unit:
+            code = self._sdo_try(ax, c.SI_UNIT_VELOCITY)
+            if code is None or code == c.SI_INCREMENTS_PER_S:
+                unit = "inc/s"   # no declared unit: position units per second
+            else:
+                scale = c.si_velocity_scale(code, ax.units_per_rev)
+                if scale is None:
+                    raise self._refuse(ax, f"0x60A9 velocity unit 0x{code:08X} is not one we "
+                                           "know; give velocity_unit= (inc/s, rpm, rad/s)")
+                motor_side = (code >> 16) & 0xFF == c.SI_REVOLUTION
+                rad_s = scale / (gear if motor_side else 1.0)
+                ax.vel_to_units = rad_s * ax.units_per_rev / (2 * math.pi)
+        if unit == "inc/s":
+            ax.vel_to_units = 1.0
+        elif unit == "rpm":
+            ax.vel_to_units = ax.units_per_rev / 60.0 / gear
+        elif unit == "rad/s":
+            ax.vel_to_units = ax.units_per_rev / (2 * math.pi)
+        self._gear = gear
+        rated = o.rated_torque_mnm[k] if o.rated_torque_mnm else \
+            self._sdo_read(ax, c.MOTOR_RATED_TORQUE)
+        if not 1 <= rated <= 10_000_000:
+            raise self._refuse(ax, f"0x6076 motor rated torque {rated} mN·m is implausible "
+                                   "(expected 1..10^7); give rated_torque_mnm= to override")
+        ax.unit_nm = rated / 1e6 * gear if gear != 1.0 else rated / 1e6
+        if o.max_torque_nm is not None:
+            ax.max_raw = max(1, min(32767, round(o.max_torque_nm[k] / ax.unit_nm)))
+            self._sdo_write(ax, c.MAX_TORQUE, ax.max_raw, fmt="<H")
+        else:
+            ax.max_raw = min(32767, self._sdo_read(ax, c.MAX_TORQUE, fmt="<H"))
+        if ax.max_raw <= 0:
+            raise self._refuse(ax, "0x6072 max torque is 0: the drive would give no torque")
+
+    def _configure(self, k: int, ax: _Axis) -> None:
+        o = self.opts
         try:
-            for pdo, entries, cob in ((ax.node.rpdo[1], RPDO1_MAP, 0x200 + nid),
-                                      (ax.node.tpdo[1], TPDO1_MAP, 0x180 + nid),
-                                      (ax.node.tpdo[2], TPDO2_MAP, 0x280 + nid)):
+            dtype = self._sdo_read(ax, c.DEVICE_TYPE)
+            if dtype & 0xFFFF != 402:
+                raise self._refuse(ax, f"device type 0x{dtype:08X} is not a CiA 402 drive")
+            if not self._sdo_read(ax, c.SUPPORTED_DRIVE_MODES) & c.SUPPORTED_BIT[c.CST]:
+                raise self._refuse(ax, "drive does not support cyclic synchronous torque mode "
+                                       "(0x6502 bit 9)")
+            self._read_units(k, ax)
+            ax.quick_stop_code = self._sdo_try(ax, c.QUICK_STOP_OPTION_CODE, fmt="<h") or 0
+            self._sdo_write(ax, c.PRODUCER_HEARTBEAT_TIME, o.heartbeat_ms, fmt="<H")
+            if o.host_timeout_ms > 0:
+                self._sdo_write(ax, c.CONSUMER_HEARTBEAT_TIME,
+                                (o.host_id << 16) | min(0xFFFF, o.host_timeout_ms), sub=1)
+                self._sdo_write(ax, c.ABORT_CONNECTION_OPTION_CODE, o.abort_option, fmt="<h")
+            self._write_limits(k, ax)
+        except DeviceOperationError as exc:
+            raise DeviceOpenError(self.name, exc.message) from None
+        try:
+            for pdo, entries, cob in ((ax.node.rpdo[1], RPDO1_MAP, 0x200 + ax.nid),
+                                      (ax.node.tpdo[1], TPDO1_MAP, 0x180 + ax.nid),
+                                      (ax.node.tpdo[2], TPDO2_MAP, 0x280 + ax.nid)):
                 pdo.clear()
                 for index in entries:
                     pdo.add_variable(index)
                 pdo.cob_id, pdo.trans_type, pdo.enabled = cob, 1, True  # 1 = every SYNC
                 pdo.save()
         except Exception as exc:
-            raise DeviceError(self.name, f"node {nid}: PDO mapping failed: {exc}") from None
-        for k, pdo in enumerate((ax.node.tpdo[1], ax.node.tpdo[2])):
-            pdo.add_callback(lambda m, ax=ax, k=k: self._on_tpdo(ax, k, m))
-        # The op_mode setter of canopen only logs SDO failures: write, then read back.
-        self._sdo_write(ax, MODES_OF_OPERATION, CST_MODE)
-        shown = self._sdo_read(ax, MODES_DISPLAY)
-        if shown != CST_MODE:
-            raise DeviceError(self.name, f"node {nid}: mode of operation reads back {shown}, not "
-                                         f"{CST_MODE} (cyclic synchronous torque)")
+            raise DeviceOpenError(self.name, f"node {ax.nid}: PDO mapping failed: {exc}") from None
+        for n, pdo in enumerate((ax.node.tpdo[1], ax.node.tpdo[2])):
+            pdo.add_callback(lambda m, ax=ax, n=n: self._on_tpdo(ax, n, m))
+        self._set_mode(ax, c.CST, error=DeviceOpenError)
 
-    # callbacks (canopen's receive thread: never block here) -------------------------------
+    def _write_limits(self, k: int, ax: _Axis) -> None:
+        """0x607D, 0x6080/0x607F from the device string (0x6072 in _read_units). 0x6065/0x6066
+        are for the position modes: a CST drive ignores them, so the host checks instead."""
+        o = self.opts
+        per_rad = ax.units_per_rev / (2 * math.pi)
+        if o.q_min_rad is not None or o.q_max_rad is not None:
+            lo = round((o.q_min_rad[k] if o.q_min_rad else -math.inf) * per_rad) \
+                if o.q_min_rad else -2**31
+            hi = round(o.q_max_rad[k] * per_rad) if o.q_max_rad else 2**31 - 1
+            self._sdo_write(ax, c.SOFTWARE_POSITION_LIMIT, max(-2**31, lo), sub=1, fmt="<i")
+            self._sdo_write(ax, c.SOFTWARE_POSITION_LIMIT, min(2**31 - 1, hi), sub=2, fmt="<i")
+        if o.max_speed_rad_s is not None:
+            w = o.max_speed_rad_s[k]
+            rpm = math.ceil(w * self._gear * 60 / (2 * math.pi))   # 0x6080 is motor rpm
+            self._sdo_write(ax, c.MAX_MOTOR_SPEED, rpm)
+            self._sdo_write(ax, c.MAX_PROFILE_VELOCITY,
+                            math.ceil(w * per_rad / ax.vel_to_units))
+
+    def _set_mode(self, ax: _Axis, mode: int, *, error: type[Exception] = DeviceOperationError) \
+            -> None:
+        """Write 0x6060 and poll 0x6061 for TIMEOUT_SWITCH_OP_MODE (canopen's op_mode setter
+        only logs a failure: we raise)."""
+        self._sdo_write(ax, c.MODES_OF_OPERATION, mode, fmt="<b")
+        deadline = time.monotonic() + self.TIMEOUT_SWITCH_OP_MODE
+        while True:
+            shown = self._sdo_read(ax, c.MODES_OF_OPERATION_DISPLAY, fmt="<b")
+            if shown == mode:
+                return
+            if time.monotonic() > deadline:
+                name = c.OperationMode.CODE2NAME.get(mode, str(mode)).lower()
+                raise error(self.name, f"node {ax.nid}: mode of operation reads back {shown}, "
+                                       f"not {mode} ({name}) after "
+                                       f"{self.TIMEOUT_SWITCH_OP_MODE:g} s")
+            time.sleep(self.POLL_S)
+
+    # host heartbeat ------------------------------------------------------------------------------
+    def _start_host_heartbeat(self) -> None:
+        if self.opts.host_heartbeat_ms <= 0 or self._hb_thread is not None:
+            return
+        self._hb_stop.clear()
+        self._last_exchange = time.monotonic()
+        self._hb_thread = threading.Thread(target=self._heartbeat_loop, daemon=True,
+                                           name=f"{self.name}-host-heartbeat")
+        self._hb_thread.start()
+
+    def _heartbeat_loop(self) -> None:
+        period = self.opts.host_heartbeat_ms / 1000.0
+        stall = self.opts.host_timeout_ms / 1000.0
+        cob = 0x700 + self.opts.host_id
+        while not self._hb_stop.wait(period):
+            net = self.network
+            if net is None or self._bus_problem:
+                return
+            if self.timer_sync and self._monitoring and time.monotonic() - self._last_exchange \
+                    > stall:
+                continue  # the control loop stalled: let the drives' consumers run out
+            try:
+                net.send_message(cob, b"\x05")   # NMT state OPERATIONAL
+            except Exception as exc:
+                log.warning("%s: host heartbeat: %s", self.name, exc)
+
+    def silence_host(self) -> None:
+        """Stop everything the host sends (heartbeat, SYNC): as if the host died. For tests."""
+        self._hb_stop.set()
+        if self.network is not None:
+            self.network.sync.stop()
+        self._monitoring = False
+
+    # callbacks (canopen's receive thread: never block here) -------------------------------------
     @staticmethod
-    def _bootup_callback(ax: _Axis) -> Callable[[int], None]:
+    def _heartbeat_callback(ax: _Axis) -> Callable[[int], None]:
         def on_heartbeat(state: int) -> None:
+            ax.last_heartbeat = time.monotonic()
             if state == 0:  # the boot-up message
                 ax.bootup.set()
         return on_heartbeat
@@ -290,78 +637,217 @@ class Cia402Card(MotionCard):
             self._on_emcy(ax, err)
         return on_emcy
 
-    def _on_tpdo(self, ax: _Axis, k: int, pdo_map: Any) -> None:
+    def _on_tpdo(self, ax: _Axis, n: int, pdo_map: Any) -> None:
         values = {int(v.index): int(v.raw) for v in pdo_map}
         with self._cond:
             ax.fb.update(values)
-            ax.got[k] = True
+            ax.rx[n] += 1
+            ax.rx_wall = time.monotonic()
+            if n == 0 and ax is self.axes[0] and self.timer_sync:
+                self._sync_stamps.append(float(pdo_map.timestamp or time.time()))
             self._cond.notify_all()
 
     def _on_emcy(self, ax: _Axis, err: canopen.emcy.EmcyError) -> None:
-        if err.code & 0xFF00 == 0:
-            return  # error reset
-        ax.last_emcy = err
-        text = EMCY_TEXT.get(err.code, err.get_desc())
+        kind = c.classify_emcy(err.code, err.register, warn_codes=self.opts.emcy_warn)
+        text = f"node {ax.nid}: EMCY 0x{err.code:04X} ({kind.text}, error register " \
+               f"0x{err.register:02X})"
         with self._cond:
-            self._alarms.append(f"node {ax.node.id}: EMCY 0x{err.code:04X} ({text})")
+            if kind.kind == "error":
+                ax.last_emcy = err
+                self._alarms.append(text)
+            elif kind.kind == "warning":
+                self._warnings.append(text)
 
-    # the cycle ----------------------------------------------------------------------------
-    def exchange(self) -> None:
+    def _on_bus_problem(self, what: str) -> None:
+        if self._bus_problem:
+            return
+        hb = self.opts.host_timeout_ms
+        action = {c.ABORT_QUICK_STOP: "quick stop", c.ABORT_DISABLE_VOLTAGE: "disable voltage",
+                  c.ABORT_FAULT: "fault"}.get(self.opts.abort_option, "no action")
+        self._bus_problem = (f"{what}: the host cannot command the drives; they stop by "
+                             f"themselves on losing the host heartbeat (0x1016 consumer "
+                             f"{hb} ms, 0x6007 = {self.opts.abort_option} {action})")
+        self._hb_stop.set()              # a controller off the bus sends nothing
         net = self.network
-        if net is None:
-            raise DeviceError(self.name, "CAN network is not open")
+        if net is not None:
+            try:
+                net.sync.stop()
+            except Exception:
+                pass
+        with self._cond:
+            self._cond.notify_all()
+
+    # CAN log ------------------------------------------------------------------------------------
+    def start_can_log(self, path: str | Path) -> None:
+        """Log every frame sent and received from now on to ``path`` (python-can ``Logger``:
+        .asc, .blf, .log, .csv by suffix). Closed with the card.
+
+        :raises DeviceOperationError: the bus is not open or the file cannot be written.
+        """
+        if self.tap is None:
+            raise DeviceOperationError(self.name, "CAN bus is not open: no CAN log")
+        self.stop_can_log()
+        try:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            writer = can.Logger(str(path))
+        except Exception as exc:
+            raise DeviceOperationError(self.name, f"cannot write CAN log {path}: {exc}") \
+                from None
+        self._log_writer = writer
+        self.tap.listeners.append(writer)
+        self.tap.tx_listeners.append(writer)
+
+    def stop_can_log(self) -> None:
+        writer, self._log_writer = self._log_writer, None
+        if writer is None:
+            return
+        if self.tap is not None:
+            for lst in (self.tap.listeners, self.tap.tx_listeners):
+                if writer in lst:
+                    lst.remove(writer)
+        try:
+            writer.stop()
+        except Exception as exc:
+            log.warning("%s: CAN log: %s", self.name, exc)
+
+    # the cycle ----------------------------------------------------------------------------------
+    def _send_rpdos(self) -> None:
         for ax in self.axes:
             rpdo = ax.node.rpdo[1]
             rpdo["0x6040"].raw = ax.controlword
             rpdo["0x6071"].raw = ax.torque_raw
-            demand = ax.fb[POSITION_ACTUAL] if ax.demand_counts is None else ax.demand_counts
+            demand = ax.fb[c.POSITION_ACTUAL_VALUE] if ax.demand_counts is None \
+                else ax.demand_counts
             rpdo["0x607A"].raw = max(-2**31, min(2**31 - 1, demand))
             ax.demand_counts = None
-        with self._cond:
-            for ax in self.axes:
-                ax.got = [False, False]
         for ax in self.axes:
             ax.node.rpdo[1].transmit()
-        net.sync.transmit()
-        self.cycles += 1
-        deadline = time.monotonic() + self.tpdo_timeout_s
+
+    def exchange(self) -> None:
+        """One control cycle (see the module docstring).
+
+        :raises DeviceOperationError: the network is closed or the bus is off.
+        :raises DeviceTimeoutError: a drive's TPDOs did not come.
+        """
+        self._last_exchange = time.monotonic()
+        self._cycle(wait=not self.timer_sync)
+
+    def _cycle(self, wait: bool = True) -> None:
+        net = self.network
+        if net is None:
+            raise DeviceOperationError(self.name, "CAN network is not open")
+        if self._bus_problem:
+            raise DeviceOperationError(self.name, self._bus_problem)
         with self._cond:
-            while not all(all(ax.got) for ax in self.axes):
+            before = [list(ax.rx) for ax in self.axes]
+        try:
+            self._send_rpdos()
+            if not self.timer_sync:
+                net.sync.transmit()
+        except can.CanError as exc:
+            raise DeviceOperationError(self.name, f"CAN send failed: {exc}") from None
+        self.cycles += 1
+        if not wait:
+            stale = [ax.nid for ax in self.axes
+                     if time.monotonic() - ax.rx_wall > self.opts.tpdo_timeout_s]
+            if stale:
+                self.tpdo_timeouts += 1
+                raise DeviceTimeoutError(self.name, f"node {', '.join(map(str, stale))}: no TPDO "
+                                                    f"for {self.opts.tpdo_timeout_s:g} s")
+            return
+        deadline = time.monotonic() + self.opts.tpdo_timeout_s
+        with self._cond:
+            while not all(ax.rx[0] > b[0] and ax.rx[1] > b[1]
+                          for ax, b in zip(self.axes, before, strict=True)):
+                if self._bus_problem:
+                    raise DeviceOperationError(self.name, self._bus_problem)
                 left = deadline - time.monotonic()
                 if left <= 0:
                     self.tpdo_timeouts += 1
-                    late = [str(ax.node.id) for ax in self.axes if not all(ax.got)]
-                    raise DeviceError(self.name, f"node {', '.join(late)}: no TPDO within "
-                                                 f"{self.tpdo_timeout_s:g} s after SYNC")
+                    late = [str(ax.nid) for ax, b in zip(self.axes, before, strict=True)
+                            if not (ax.rx[0] > b[0] and ax.rx[1] > b[1])]
+                    raise DeviceTimeoutError(self.name, f"node {', '.join(late)}: no TPDO within "
+                                                        f"{self.opts.tpdo_timeout_s:g} s after "
+                                                        "SYNC")
                 self._cond.wait(left)
 
-    # per-axis interface ---------------------------------------------------------------------
-    def _step_state(self, axis: int, target: str) -> None:
+    def _poll(self) -> None:
+        """One statusword poll while waiting for a state: a cycle, then a short pause."""
+        self._cycle(wait=True)
+        if self.POLL_S:
+            time.sleep(self.POLL_S)
+
+    # CiA 402 state machine, by time and statusword (canopen BaseNode402's algorithm) -------------
+    def state(self, axis: int) -> str:
+        return state_of(self.axes[axis].fb[c.STATUSWORD])
+
+    def _next_state(self, ax: _Axis, from_state: str, target: str) -> str:
+        if from_state == "QUICK STOP ACTIVE" and target == "OPERATION ENABLED" \
+                and not c.quick_stop_stays_active(ax.quick_stop_code):
+            return "SWITCH ON DISABLED"     # transition 16 only for 0x605A codes 5-8
+        if (from_state, target) in State402.TRANSITIONTABLE:
+            return target
+        return State402.next_state_indirect(from_state) or "SWITCH ON DISABLED"
+
+    def set_state(self, axis: int, target: str) -> None:
+        """Drive ``axis`` to ``target`` (a BaseNode402 state name), each transition given
+        TIMEOUT_SWITCH_STATE_SINGLE, retried until TIMEOUT_SWITCH_STATE_FINAL.
+
+        :raises DeviceOperationError: the drive is in FAULT.
+        :raises DeviceTimeoutError: the state was not reached in time.
+        """
         ax = self.axes[axis]
-        for _ in range(8):
-            state = state_of(ax.fb[STATUSWORD])
-            if state == target:
-                return
-            if state == "FAULT":
-                raise DeviceError(self.name, f"node {ax.node.id}: drive in FAULT "
-                                             f"(statusword 0x{ax.fb[STATUSWORD]:04X}); reset first")
-            if (state, target) in State402.TRANSITIONTABLE:
-                ax.controlword = State402.TRANSITIONTABLE[(state, target)]
-            else:
-                nxt = State402.next_state_indirect(state)
-                ax.controlword = State402.TRANSITIONTABLE.get((state, nxt), 0)
-            self.exchange()
-        raise DeviceError(self.name, f"node {ax.node.id}: did not reach {target} (statusword "
-                                     f"0x{ax.fb[STATUSWORD]:04X}, {state_of(ax.fb[STATUSWORD])})")
+        final = time.monotonic() + self.TIMEOUT_SWITCH_STATE_FINAL
+        while (state := self.state(axis)) != target:
+            if state in ("FAULT", "FAULT REACTION ACTIVE") and target != "SWITCH ON DISABLED":
+                raise DeviceOperationError(self.name, f"node {ax.nid}: drive in {state} "
+                                                      f"(statusword 0x{ax.fb[c.STATUSWORD]:04X}"
+                                                      f"{self._emcy_text(ax)}); reset first")
+            nxt = self._next_state(ax, state, target)
+            ax.controlword = State402.TRANSITIONTABLE.get((state, nxt), ax.controlword)
+            single = time.monotonic() + self.TIMEOUT_SWITCH_STATE_SINGLE
+            while self.state(axis) == state and time.monotonic() < single:
+                self._poll()
+            if self.state(axis) == state and time.monotonic() > final:
+                raise DeviceTimeoutError(
+                    self.name, f"node {ax.nid}: did not reach {target} within "
+                               f"{self.TIMEOUT_SWITCH_STATE_FINAL:g} s (statusword "
+                               f"0x{ax.fb[c.STATUSWORD]:04X}, {state})")
 
     def enable(self, axis: int) -> None:
+        """:raises DeviceOperationError: FAULT. :raises DeviceTimeoutError: too slow."""
         self.axes[axis].torque_raw = 0
-        self._step_state(axis, "OPERATION ENABLED")
+        self.set_state(axis, "OPERATION ENABLED")
 
     def disable(self, axis: int) -> None:
+        """:raises DeviceOperationError: FAULT. :raises DeviceTimeoutError: too slow."""
         self.axes[axis].torque_raw = 0
-        self._step_state(axis, "SWITCHED ON")
+        self.set_state(axis, "SWITCHED ON")
 
+    def reset_fault(self, axis: int) -> None:
+        """Fault reset (rising edge of controlword bit 7, transition 15), then enable.
+
+        :raises DeviceTimeoutError: the fault did not clear within TIMEOUT_RESET_FAULT.
+        """
+        ax = self.axes[axis]
+        ax.torque_raw = 0
+        ax.controlword = State402.CW_DISABLE_VOLTAGE
+        self._poll()
+        ax.controlword = State402.CW_SWITCH_ON_DISABLED          # 0x80: the rising edge
+        deadline = time.monotonic() + self.TIMEOUT_RESET_FAULT
+        while self.state(axis) in ("FAULT", "FAULT REACTION ACTIVE"):
+            if time.monotonic() > deadline:
+                raise DeviceTimeoutError(self.name, f"node {ax.nid}: fault did not clear within "
+                                                    f"{self.TIMEOUT_RESET_FAULT:g} s "
+                                                    f"(statusword 0x{ax.fb[c.STATUSWORD]:04X}"
+                                                    f"{self._emcy_text(ax)})")
+            self._poll()
+        ax.last_emcy = None
+        with self._cond:
+            self._alarms = [a for a in self._alarms if not a.startswith(f"node {ax.nid}:")]
+        self.set_state(axis, "OPERATION ENABLED")
+
+    # commands ------------------------------------------------------------------------------------
     def set_torque_nm(self, axis: int, tau_nm: float) -> float:
         ax = self.axes[axis]
         raw = round(tau_nm / ax.unit_nm) if math.isfinite(tau_nm) else 0
@@ -370,98 +856,209 @@ class Cia402Card(MotionCard):
 
     def set_position_demand_rad(self, axis: int, q_rad: float) -> None:
         ax = self.axes[axis]
-        ax.demand_counts = round(q_rad * ax.counts_per_rev / (2 * math.pi))
+        ax.demand_rad = q_rad
+        ax.demand_counts = round(q_rad * ax.units_per_rev / (2 * math.pi))
+
+    def _emcy_text(self, ax: _Axis) -> str:
+        emcy = ax.last_emcy
+        if emcy is None:
+            return ""
+        kind = c.classify_emcy(emcy.code, emcy.register, warn_codes=self.opts.emcy_warn)
+        return f", EMCY 0x{emcy.code:04X} {kind.text}"
 
     def status(self, axis: int) -> AxisStatus:
         ax = self.axes[axis]
         with self._cond:
             fb = dict(ax.fb)
-        sw, di = fb[STATUSWORD], fb[DIGITAL_INPUTS]
+        sw, di = fb[c.STATUSWORD], fb[c.DIGITAL_INPUTS]
         state = state_of(sw)
         fault = ""
         if state in ("FAULT", "FAULT REACTION ACTIVE"):
-            emcy = ax.last_emcy
-            why = f", EMCY 0x{emcy.code:04X} {EMCY_TEXT.get(emcy.code, emcy.get_desc())}" \
-                if emcy is not None else ""
-            fault = f"node {ax.node.id} statusword 0x{sw:04X} ({state}{why})"
-        return AxisStatus(position_counts=fb[POSITION_ACTUAL],
-                          velocity_counts_s=float(fb[VELOCITY_ACTUAL]),
+            fault = f"node {ax.nid} statusword 0x{sw:04X} ({state}{self._emcy_text(ax)})"
+        v = fb[c.VELOCITY_ACTUAL_VALUE]
+        return AxisStatus(position_counts=fb[c.POSITION_ACTUAL_VALUE],
+                          velocity_counts_s=float(v) if ax.vel_to_units == 1.0
+                          else v * ax.vel_to_units,
                           enabled=state == "OPERATION ENABLED", fault=fault,
-                          limit_negative=bool(di & DI_NEG_LIMIT),
-                          limit_positive=bool(di & DI_POS_LIMIT),
-                          home_switch=bool(di & DI_HOME), statusword=sw, state=state)
+                          limit_negative=bool(di & c.DI_NEGATIVE_LIMIT_SWITCH),
+                          limit_positive=bool(di & c.DI_POSITIVE_LIMIT_SWITCH),
+                          home_switch=bool(di & c.DI_HOME_SWITCH), statusword=sw, state=state)
 
-    def home(self, axis: int) -> bool:
-        """Homing method 35 (home on the current position, CiA 402), then back to CST mode."""
+    def home(self, axis: int, method: int | None = None) -> bool:
+        """Homing mode (6) with 0x6098 ``method`` (default: the device string's
+        ``homing_method``), then back to CST.
+
+        :raises DeviceOperationError: method not in 0x60E3, homing mode refused, FAULT.
+        :raises DeviceTimeoutError: homing did not finish within ``homing_timeout_s``.
+        """
         ax = self.axes[axis]
+        method = self.opts.homing_method[axis] if method is None else int(method)
+        n_sup = self._sdo_try(ax, c.SUPPORTED_HOMING_METHODS, 0, "<B")
+        if n_sup:
+            supported = [self._sdo_read(ax, c.SUPPORTED_HOMING_METHODS, i, "<b")
+                         for i in range(1, n_sup + 1)]
+            if method not in supported:
+                raise DeviceOperationError(self.name, f"node {ax.nid}: homing method {method} is "
+                                                      f"not in 0x60E3 ({supported})")
         ax.torque_raw = 0
-        self._sdo_write(ax, HOMING_METHOD, 35)
-        self._sdo_write(ax, MODES_OF_OPERATION, HOMING_MODE)
-        if self._sdo_read(ax, MODES_DISPLAY) != HOMING_MODE:
-            raise DeviceError(self.name, f"node {ax.node.id}: drive refused homing mode")
+        self._sdo_write(ax, c.HOMING_METHOD, method, fmt="<b")
+        self._set_mode(ax, c.HOMING)
         ok = False
         try:
-            self._step_state(axis, "OPERATION ENABLED")
-            for _ in range(20):
-                ax.controlword = State402.CW_OPERATION_ENABLED | CW_HOMING_START
-                self.exchange()
-                sw = ax.fb[STATUSWORD]
-                if sw & SW_HOMING_ERROR:
+            self.set_state(axis, "OPERATION ENABLED")
+            ax.controlword = State402.CW_OPERATION_ENABLED | c.CW_HOMING_START
+            self._poll()
+            deadline = time.monotonic() + self.opts.homing_timeout_s
+            while True:
+                self._poll()
+                sw = ax.fb[c.STATUSWORD]
+                if sw & c.SW_HOMING_ERROR:
                     break
-                if sw & SW_HOMING_ATTAINED:
+                if sw & c.SW_HOMING_ATTAINED and sw & c.SW_TARGET_REACHED:
                     ok = True
                     break
+                if state_of(sw) != "OPERATION ENABLED" and time.monotonic() > deadline - \
+                        self.opts.homing_timeout_s + self.TIMEOUT_SWITCH_STATE_SINGLE:
+                    raise DeviceOperationError(self.name, f"node {ax.nid}: left OPERATION "
+                                                          f"ENABLED while homing "
+                                                          f"(statusword 0x{sw:04X})")
+                if time.monotonic() > deadline:
+                    raise DeviceTimeoutError(self.name, f"node {ax.nid}: homing method {method} "
+                                                        f"not done within "
+                                                        f"{self.opts.homing_timeout_s:g} s")
         finally:
             ax.controlword = State402.CW_OPERATION_ENABLED
-            self._sdo_write(ax, MODES_OF_OPERATION, CST_MODE)
-            if self._sdo_read(ax, MODES_DISPLAY) != CST_MODE:
-                raise DeviceError(self.name, f"node {ax.node.id}: did not return to CST mode")
-            self.exchange()
+            self._poll()
+            self._set_mode(ax, c.CST)
+            self._poll()
         return ok
 
-    def reset_fault(self, axis: int) -> None:
-        ax = self.axes[axis]
-        ax.torque_raw = 0
-        ax.controlword = State402.CW_DISABLE_VOLTAGE
-        self.exchange()
-        ax.controlword = State402.CW_SWITCH_ON_DISABLED  # rising edge of bit 7: fault reset
-        self.exchange()
-        ax.last_emcy = None
-        with self._cond:
-            self._alarms.clear()
-        self._step_state(axis, "OPERATION ENABLED")
-
-    def kill(self, axis: int | None = None) -> None:
-        """Quick stop (controlword 0x0002) and zero torque, latched by one SYNC."""
+    def kill(self, axis: int | None = None) -> bool:
+        """Quick stop (controlword 0x0002) and zero torque; True when every drive shows it has
+        stopped (not OPERATION ENABLED) within TIMEOUT_QUICK_STOP. Never raises."""
         targets = range(self.n_axes) if axis is None else [axis]
         for a in targets:
             if a < len(self.axes):
                 self.axes[a].torque_raw = 0
                 self.axes[a].controlword = State402.CW_QUICK_STOP
-        if self.network is None:
-            return
+        if self.network is None or self._bus_problem:
+            return False
+        deadline = time.monotonic() + self.TIMEOUT_QUICK_STOP
         try:
-            self.exchange()
+            while True:
+                self._cycle(wait=True)
+                if all(self.state(a) not in ("OPERATION ENABLED", "UNKNOWN")
+                       for a in targets if a < len(self.axes)):
+                    return True
+                if time.monotonic() > deadline:
+                    return False
         except Exception as exc:  # a dead link: nothing more we can do from here
             log.warning("%s: quick stop not confirmed: %s", self.name, exc)
+            return False
 
+    def fallback_stop(self) -> str:
+        hb = self.opts.host_timeout_ms
+        return (f"the drives stop by themselves when the host heartbeat stops (0x1016 consumer "
+                f"{hb} ms, 0x6007 = {self.opts.abort_option})" if hb > 0
+                else "no drive-side protection is configured (host_timeout_ms=0)")
+
+    # monitoring ----------------------------------------------------------------------------------
     def alarms(self) -> list[str]:
+        if self._bus_problem:
+            return [self._bus_problem]
         if not self._monitoring:
             return []
-        now = time.time()
-        out: list[str] = []
+        tap = self.tap
+        if tap is not None:
+            try:
+                st = tap.state
+            except Exception:
+                st = can.BusState.ACTIVE
+            if st == can.BusState.ERROR:
+                self._on_bus_problem("CAN bus-off (bus state ERROR)")
+                return [self._bus_problem]
+            if st == can.BusState.PASSIVE:
+                self._on_bus_problem("CAN controller error-passive (bus state PASSIVE)")
+                return [self._bus_problem]
+        now = time.monotonic()
         with self._cond:
             out, self._alarms = self._alarms, []
         for ax in self.axes:
-            ts = ax.node.nmt.timestamp
-            age = math.inf if ts is None else now - ts
-            if age > self.heartbeat_timeout_s:
-                out.append(f"node {ax.node.id}: no heartbeat for {age:.2f} s (consumer timeout "
-                           f"{self.heartbeat_timeout_s:g} s)")
+            age = math.inf if ax.last_heartbeat is None else now - ax.last_heartbeat
+            if age > self.opts.heartbeat_timeout_s:
+                out.append(f"node {ax.nid}: no heartbeat for {age:.2f} s (consumer timeout "
+                           f"{self.opts.heartbeat_timeout_s:g} s)")
             elif ax.node.nmt.state != "OPERATIONAL":
-                out.append(f"node {ax.node.id}: NMT state {ax.node.nmt.state}")
+                out.append(f"node {ax.nid}: NMT state {ax.node.nmt.state}")
+        out.extend(self._limit_alarms())
         return out
 
+    def _limit_alarms(self) -> list[str]:
+        """Host-side limits in torque mode (a CST drive checks none of these)."""
+        o, out = self.opts, []
+        t = self._now()
+        for k, ax in enumerate(self.axes):
+            q = self.counts_to_rad(k, ax.fb[c.POSITION_ACTUAL_VALUE])
+            if o.q_min_rad is not None and q < o.q_min_rad[k]:
+                out.append(f"node {ax.nid}: position {q:+.3f} rad below the software limit "
+                           f"{o.q_min_rad[k]:+.3f} rad (0x607D:1)")
+            if o.q_max_rad is not None and q > o.q_max_rad[k]:
+                out.append(f"node {ax.nid}: position {q:+.3f} rad above the software limit "
+                           f"{o.q_max_rad[k]:+.3f} rad (0x607D:2)")
+            if o.max_speed_rad_s is not None:
+                w = self.counts_to_rad(k, self.status(k).velocity_counts_s)
+                if abs(w) > o.max_speed_rad_s[k]:
+                    out.append(f"node {ax.nid}: speed {w:+.2f} rad/s beyond the maximum "
+                               f"{o.max_speed_rad_s[k]:g} rad/s (0x6080)")
+            if ax.demand_rad is not None and o.fe_window_rad > 0:
+                err = abs(q - ax.demand_rad)
+                if err <= o.fe_window_rad:
+                    ax.fe_since_s = None
+                else:
+                    if ax.fe_since_s is None:
+                        ax.fe_since_s = t
+                    if (t - ax.fe_since_s) * 1000.0 >= o.fe_timeout_ms - 1e-9:
+                        out.append(f"node {ax.nid}: following error {err:.3f} rad beyond the "
+                                   f"window {o.fe_window_rad:g} rad for {o.fe_timeout_ms} ms "
+                                   "(host check: CST drives do not monitor 0x6065)")
+        return out
+
+    def warnings(self) -> list[str]:
+        with self._cond:
+            out, self._warnings = self._warnings, []
+        return out
+
+    # probe ---------------------------------------------------------------------------------------
+    def probe(self, wait_s: float = 1.0) -> list[dict[str, Any]]:
+        """Identity (0x1018), device type, NMT state, statusword, errors of every node, read by SDO
+        without changing anything (the card must be ``connect``-ed, not opened)."""
+        deadline = time.monotonic() + wait_s
+        while any(ax.last_heartbeat is None for ax in self.axes) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        out = []
+        for ax in self.axes:
+            info: dict[str, Any] = {"node": ax.nid}
+            dtype = self._sdo_try(ax, c.DEVICE_TYPE)
+            info["answers"] = dtype is not None
+            info["device_type"] = None if dtype is None else f"0x{dtype:08X}"
+            info["nmt"] = ax.node.nmt.state if ax.last_heartbeat is not None else "no heartbeat"
+            for key, sub in (("vendor_id", 1), ("product_code", 2), ("revision", 3),
+                             ("serial", 4)):
+                v = self._sdo_try(ax, c.IDENTITY, sub)
+                info[key] = None if v is None else f"0x{v:08X}"
+            sw = self._sdo_try(ax, c.STATUSWORD, fmt="<H")
+            info["statusword"] = None if sw is None else f"0x{sw:04X}"
+            info["state"] = None if sw is None else state_of(sw)
+            er = self._sdo_try(ax, c.ERROR_REGISTER, fmt="<B")
+            info["error_register"] = None if er is None else f"0x{er:02X}"
+            ec = self._sdo_try(ax, c.ERROR_CODE, fmt="<H")
+            info["error_code"] = None if ec is None else f"0x{ec:04X}"
+            mode = self._sdo_try(ax, c.MODES_OF_OPERATION_DISPLAY, fmt="<b")
+            info["mode"] = None if mode is None else c.OperationMode.CODE2NAME.get(mode, mode)
+            out.append(info)
+        return out
+
+    # shutdown ------------------------------------------------------------------------------------
     def close(self) -> None:
         if self.network is not None:
             self.kill()
@@ -474,19 +1071,40 @@ class Cia402Card(MotionCard):
         self._disconnect()
 
     def _disconnect(self) -> None:
+        self._hb_stop.set()
+        if self._hb_thread is not None:
+            self._hb_thread.join(1.0)
+            self._hb_thread = None
         net, self.network = self.network, None
         self._monitoring = False
         if net is not None:
             try:
+                net.sync.stop()
+            except Exception:
+                pass
+            self.stop_can_log()
+            try:
                 net.disconnect()
             except Exception as exc:
                 log.warning("%s: CAN disconnect: %s", self.name, exc)
+        self.tap = None
         if self.on_close is not None:
             cb, self.on_close = self.on_close, None
             cb()
 
+    def sync_periods_ms(self) -> list[float]:
+        """Intervals between the first node's TPDO1 receptions (each answers one SYNC) [ms]."""
+        s = list(self._sync_stamps)
+        return [(b - a) * 1000.0 for a, b in itertools.pairwise(s)]
+
     def link_stats(self) -> dict[str, float]:
-        return {"sync_cycles": float(self.cycles), "tpdo_timeouts": float(self.tpdo_timeouts)}
+        out = {"sync_cycles": float(self.cycles), "tpdo_timeouts": float(self.tpdo_timeouts)}
+        periods = sorted(self.sync_periods_ms())
+        if periods:
+            out["sync_period_p50_ms"] = periods[len(periods) // 2]
+            out["sync_period_p99_ms"] = periods[min(len(periods) - 1, int(0.99 * len(periods)))]
+            out["sync_period_max_ms"] = periods[-1]
+        return out
 
 
 _channel_ids = itertools.count()
@@ -497,49 +1115,47 @@ class CanopenScara(ScaraArm):
 
     def __init__(self, name: str, card: Cia402Card, rack: Any = None) -> None:
         super().__init__(name, card)
+        self.card: Cia402Card = card
         self.rack = rack  # the simulated drives (scara+fake), for tests: silence a node …
 
     @classmethod
+    def build(cls, url: DeviceURL, *, name: str, **context: Any) -> CanopenScara:
+        return cls.from_url(url, name=name, **context)
+
+    @classmethod
     def from_url(cls, url: DeviceURL, *, name: str, **context: Any) -> CanopenScara:
-        try:
-            nodes = [int(n) for n in url.query.get("nodes", "1,2").split(",") if n.strip()]
-        except ValueError:
-            raise ValueError(f"device string {url.raw!r}: nodes={url.query['nodes']!r} must be "
-                             "node ids such as 1,2") from None
-        if len(nodes) != 2 or len(set(nodes)) != 2 or not all(1 <= n <= 127 for n in nodes):
-            raise ValueError(f"device string {url.raw!r}: nodes must be two distinct CANopen "
-                             "node ids 1..127 (waist, elbow)")
+        """:raises DeviceStringError: a bad device string (a ValueError too)."""
         fake = url.scheme == "scara+fake"
-        kw: dict[str, Any] = dict(
-            heartbeat_ms=int(url.q_float("heartbeat_ms", 100)),
-            # the fake's heartbeat runs on a wall-clock thread beside a lockstep loop on a shared
-            # CI machine: a wider default keeps a busy host from looking like a dead drive
-            heartbeat_timeout_s=url.q_float("heartbeat_timeout_s", 1.0 if fake else 0.5),
-            tpdo_timeout_s=url.q_float("tpdo_timeout_s", 0.5),
-            fe_window_rad=url.q_float("fe_window_rad", 0.5),
-            fe_timeout_ms=int(url.q_float("fe_timeout_ms", 100)))
+        opts = Cia402Options.from_url(url, fake=fake)
+        if context.get("can_log"):
+            opts.can_log = str(context["can_log"])
+        clock = context.get("clock")
+        lockstep = bool(getattr(clock, "lockstep", fake)) if clock is not None else fake
         if fake:
-            from drivers.scara_drive_sim import DriveRack
+            from drivers.scara_drive_sim import DriveBehaviour, DriveRack
             from sim_backends.scara import ScaraPlant
 
             plant = context.get("plant")
             if not isinstance(plant, ScaraPlant):
-                raise ValueError(f"{url.raw}: a simulated SCARA needs a ScaraPlant as plant=")
+                raise DeviceStringError(url.raw, "a simulated SCARA needs a ScaraPlant as plant=")
+            behaviour = context.get("drive_behaviour")
+            if behaviour is not None and not isinstance(behaviour, DriveBehaviour):
+                raise DeviceStringError(url.raw, "drive_behaviour= must be a DriveBehaviour")
             channel = f"hil-scara-{next(_channel_ids)}-{id(plant):x}"
-            rack = DriveRack(channel, plant, nodes,
-                             sync_timeout_s=url.q_float("sync_timeout_s", 2.0))
-            card = Cia402Card(name, nodes, bus_kwargs={"channel": channel, "interface": "virtual"},
-                              on_close=rack.stop, **kw)
+            rack = DriveRack(channel, plant, list(opts.nodes), behaviour=behaviour,
+                             plant_step_s=opts.plant_step_s)
+            card = Cia402Card(name, opts, bus_kwargs={"channel": channel, "interface": "virtual",
+                                                      **opts.bus_kwargs},
+                              clock=clock, lockstep=lockstep, on_close=rack.stop)
             return cls(name, card, rack)
-        interface = url.host or "socketcan"
-        channel = url.path.lstrip("/")
-        if not channel:
-            raise ValueError(f"device string {url.raw!r} names no CAN channel "
-                             "(e.g. scara+canopen://socketcan/can0?nodes=1,2)")
-        bus_kwargs: dict[str, Any] = {"channel": channel, "interface": interface}
-        if "bitrate" in url.query:
-            bus_kwargs["bitrate"] = int(url.q_float("bitrate", 1_000_000))
-        return cls(name, Cia402Card(name, nodes, bus_kwargs=bus_kwargs, **kw))
+        interface, channel = parse_interface_channel(url.raw)
+        if not interface or not channel:
+            raise DeviceStringError(url.raw, "names no CAN interface or no CAN channel (e.g. "
+                                             "scara+canopen://socketcan/can0?nodes=1,2)")
+        bus_kwargs: dict[str, Any] = {"interface": interface, "channel": channel,
+                                      **opts.bus_kwargs}
+        return cls(name, Cia402Card(name, opts, bus_kwargs=bus_kwargs, clock=clock,
+                                    lockstep=lockstep))
 
     def _open(self) -> None:
         if self.rack is not None:
@@ -551,6 +1167,19 @@ class CanopenScara(ScaraArm):
                 self.rack.stop()
             raise
 
+    def start_can_log(self, path: str | Path) -> None:
+        """Log every CAN frame of this arm to ``path`` (.asc/.blf) until it is closed."""
+        self.card.start_can_log(path)
+
+    def probe(self, wait_s: float = 1.0) -> list[dict[str, Any]]:
+        """Read identity, state and errors of each node without opening (enabling) the arm."""
+        if self.rack is not None:
+            self.rack.start()
+        try:
+            self.card.connect()
+            return self.card.probe(wait_s)
+        finally:
+            self.card._disconnect()
+
     def link_stats(self) -> dict[str, float]:
-        assert isinstance(self.card, Cia402Card)
         return self.card.link_stats()

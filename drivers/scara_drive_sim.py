@@ -1,65 +1,54 @@
 """Simulated CiA 402 servo drives (one canopen LocalNode per SCARA axis) on a python-can bus,
 backed by the SCARA plant: what ``scara+fake://`` talks to, frame for frame.
 
-Each drive: NMT slave with boot-up and heartbeat producer (0x1017; ``silence_heartbeat`` for
-tests), SDO server on its object dictionary, the CiA 402 state machine computed from the
-controlword, cyclic synchronous torque (mode 10) and homing method 35 (mode 6), RPDOs latched and
-TPDOs sent on every SYNC, 16-bit DAC-like torque quantisation (the target torque's INTEGER16 spans
-±peak torque), 4000 counts/rev encoder, limit switches at the ±135° range ends and a home switch at
-0 in 0x60FD, a following-error monitor (|0x6064 − 0x607A| > 0x6065 for 0x6066 ms of plant time →
-FAULT + EMCY 0x8611), and a SYNC watchdog (no SYNC for ``sync_timeout_s`` of wall time while
-enabled → FAULT + EMCY 0x8100).
+Written from CiA 301 / CiA 402 (and canopen's p402 names, ``drivers.cia402``), not from our
+driver; ``DriveBehaviour`` switches on behaviours the standard allows and real drives show:
+
+* NMT slave with boot-up and heartbeat producer (0x1017); heartbeat *consumer* (0x1016): a
+  monitored node silent for its consumer time → EMCY 0x8130 and the abort-connection reaction of
+  0x6007 (CiA 402: 1 fault, 2 disable voltage, 3 quick stop), as for NMT stop / reset while
+  OPERATION ENABLED. There is no other watchdog (a standard drive has none).
+* SDO server on its object dictionary; RPDOs of transmission type 0-240 latched at the next SYNC,
+  254/255 applied on receipt (CiA 301 7.2.2.2); TPDOs of type 1-240 sent every n-th SYNC.
+* The CiA 402 state machine (CiA 402 fig. "state machine", transitions 0-16) from the
+  controlword, with the quick stop option code 0x605A: codes 0-4 end in SWITCH ON DISABLED
+  (transition 12 by itself), 5-8 stay in QUICK STOP ACTIVE (transition 16 allowed).
+* Cyclic synchronous torque (mode 10): target torque 0x6071 in ‰ of 0x6076, limited by 0x6072; a
+  16-bit DAC-like quantisation (the INTEGER16 spans ±peak torque). Following-error monitoring
+  (0x6065/0x6066) belongs to the position modes and is not done in CST (CiA 402 6.x).
+* Homing (mode 6) with 0x6098 methods 1, 2 (limit switch + index), 3-14 (home switch + index),
+  17, 18 (limit switch), 19-30 (home switch), 33, 34 (index pulse), 35, 37 (current position),
+  listed in 0x60E3; the drive moves the axis itself at the 0x6099 speeds. Home switch at |q| ≤ 1°,
+  limit switches at the ±135° range ends, index pulse at q = 0 (direct drive: one per turn).
+* Units: 0x608F encoder resolution, 0x6091 gear ratio, 0x6092 feed constant (position units per
+  shaft turn, when present), 0x60A9 velocity unit (increments/s or rpm).
 
 Every drive of the rack shares one Network (one receive thread), so a SYNC is handled by the
 drives in node order and all their TPDOs are on the bus before the master's ``exchange`` returns.
+The drive's clock for physics is the plant's; delays a real drive takes (switch-on, mode change)
+and heartbeat consumer times are wall time.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import threading
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
 import canopen
 
-from drivers.scara_canopen import (
-    CONTROLWORD,
-    CST_MODE,
-    DI_HOME,
-    DI_NEG_LIMIT,
-    DI_POS_LIMIT,
-    FOLLOWING_ERROR_TIMEOUT,
-    FOLLOWING_ERROR_WINDOW,
-    HOME_OFFSET,
-    HOMING_METHOD,
-    HOMING_MODE,
-    MODES_DISPLAY,
-    MODES_OF_OPERATION,
-    POSITION_ACTUAL,
-    STATUSWORD,
-    SW_HOMING_ATTAINED,
-    SW_HOMING_ERROR,
-    SW_INTERNAL_LIMIT,
-    TARGET_POSITION,
-    TARGET_TORQUE,
-    VELOCITY_ACTUAL,
-    cia402_object_dictionary,
-)
+from drivers import cia402 as c
 from sim_backends.scara import ScaraPlant
 
 log = logging.getLogger(__name__)
 
-#: statusword bits of each state (bit 4 voltage enabled, bit 9 remote added where they hold)
-SW_OF_STATE = {
-    "NOT READY TO SWITCH ON": 0x0000, "SWITCH ON DISABLED": 0x0040,
-    "READY TO SWITCH ON": 0x0021, "SWITCHED ON": 0x0033, "OPERATION ENABLED": 0x0037,
-    "QUICK STOP ACTIVE": 0x0017, "FAULT REACTION ACTIVE": 0x001F, "FAULT": 0x0008,
-}
-EMCY_FOLLOWING_ERROR, EMCY_SYNC_LOST = 0x8611, 0x8100
 HOME_SWITCH_HALF_WIDTH_RAD = math.radians(1.0)
 DAC_FULL_SCALE = 32767
+ALL_HOMING_METHODS = (1, 2, *range(3, 15), 17, 18, *range(19, 31), 33, 34, 35, 37)
 
 
 def torque_scaling(peak_nm: float) -> tuple[int, int]:
@@ -69,198 +58,469 @@ def torque_scaling(peak_nm: float) -> tuple[int, int]:
     return rated_mnm, max_permille
 
 
+@dataclass
+class DriveBehaviour:
+    """Switches for behaviours CiA 402 allows (defaults: a prompt drive in increments)."""
+
+    #: the statusword (TPDO and SDO) shows the state of this many SYNCs ago
+    statusword_lag_syncs: int = 0
+    #: transition 3 (READY TO SWITCH ON → SWITCHED ON: power stage on) takes this long [s, wall]
+    switch_on_delay_s: float = 0.0
+    #: 0x6061 follows a write of 0x6060 after this long [s, wall]
+    mode_display_delay_s: float = 0.0
+    #: 0x608F (increments, motor revolutions); None: the drive has no such object
+    encoder_resolution: tuple[int, int] | None = (4000, 1)
+    #: 0x6091 (motor revolutions, shaft revolutions); None: no such object (1:1)
+    gear_ratio: tuple[int, int] | None = (1, 1)
+    #: 0x6092 (feed, shaft revolutions): position units per shaft turn; None: no such object
+    #: (position in encoder increments)
+    feed_constant: tuple[int, int] | None = None
+    #: 0x606C unit, declared in 0x60A9: "inc/s" (position units per second) or "rpm" (motor)
+    velocity_unit: str = "inc/s"
+    #: 0x60A9 present (declared velocity unit)
+    declares_velocity_unit: bool = True
+    #: homing methods in 0x60E3 (others are refused with the homing-error bit)
+    homing_methods: tuple[int, ...] = ALL_HOMING_METHODS
+    #: 0x605A default
+    quick_stop_option_code: int = 6
+    #: 0x6502: modes the drive supports (default CST and homing)
+    supported_modes: tuple[int, ...] = (c.CST, c.HOMING)
+    #: identity 0x1018 (vendor, product, revision, serial=node id)
+    identity: tuple[int, int, int] = (0x000000AB, 0x00000402, 0x00010000)
+    #: per-node overrides: node id → {field: value}
+    per_node: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+    def for_node(self, node_id: int) -> DriveBehaviour:
+        over = self.per_node.get(node_id)
+        if not over:
+            return self
+        import dataclasses
+        return dataclasses.replace(self, per_node={}, **over)
+
+
 class SimulatedDrive:
     """One CiA 402 axis: a LocalNode plus the drive's state machine and control loop."""
 
-    def __init__(self, node_id: int, axis: int, plant: ScaraPlant, counts_per_rev: int = 4000) \
-            -> None:
-        self.axis, self.plant, self.counts_per_rev = axis, plant, counts_per_rev
+    def __init__(self, node_id: int, axis: int, plant: ScaraPlant,
+                 behaviour: DriveBehaviour | None = None) -> None:
+        self.axis, self.plant = axis, plant
+        self.b = b = (behaviour or DriveBehaviour()).for_node(node_id)
+        inc, motor_revs = b.encoder_resolution or (4000, 1)
+        gear = b.gear_ratio or (1, 1)
+        #: encoder increments per shaft (joint) revolution
+        self.increments_per_rev = inc * gear[0] / (motor_revs * gear[1])
+        #: position units per joint revolution (feed constant when the factor group is used)
+        self.units_per_rev = (b.feed_constant[0] / b.feed_constant[1] if b.feed_constant
+                              else self.increments_per_rev)
+        self.gear = gear[0] / gear[1]
         peak = float(plant.params.tau_max_nm[axis])
         rated, max_pm = torque_scaling(peak)
         self.unit_nm = rated / 1e6
-        self.node = canopen.LocalNode(node_id, cia402_object_dictionary(
-            node_id, counts_per_rev=counts_per_rev, rated_torque_mnm=rated,
-            max_torque_permille=max_pm))
+        cpr = round(self.units_per_rev)
+        d = c.cia402_object_dictionary(
+            node_id, counts_per_rev=inc, rated_torque_mnm=rated, max_torque_permille=max_pm,
+            quick_stop_option_code=b.quick_stop_option_code,
+            supported_modes=sum(c.SUPPORTED_BIT[m] for m in b.supported_modes),
+            homing_methods=b.homing_methods)
+        od_: Any = d
+        od_[c.POSITION_ENCODER_RESOLUTION][2].default = motor_revs
+        od_[c.HOMING_SPEEDS][1].default = self._from_rad_s(1.5)
+        od_[c.HOMING_SPEEDS][2].default = self._from_rad_s(0.3)
+        od_[c.HOMING_ACCELERATION].default = cpr * 10
+        vendor, product, revision = b.identity
+        od_[c.IDENTITY][1].default, od_[c.IDENTITY][2].default = vendor, product
+        od_[c.IDENTITY][3].default = revision
+        od_[c.GEAR_RATIO][1].default, od_[c.GEAR_RATIO][2].default = gear
+        if b.feed_constant is not None:
+            d.add_object(c._pair("Feed constant", c.FEED_CONSTANT, "Feed", "Shaft revolutions",
+                                 b.feed_constant))
+        od_[c.SI_UNIT_VELOCITY].default = c.SI_RPM if b.velocity_unit == "rpm" \
+            else c.SI_INCREMENTS_PER_S
+        for present, index in ((b.encoder_resolution, c.POSITION_ENCODER_RESOLUTION),
+                               (b.gear_ratio, c.GEAR_RATIO),
+                               (b.declares_velocity_unit, c.SI_UNIT_VELOCITY)):
+            if not present:
+                del d[index]
+        self.node = canopen.LocalNode(node_id, d)
         self.node.add_read_callback(self._on_sdo_read)
         self.node.add_write_callback(self._on_sdo_write)
         self.state = "NOT READY TO SWITCH ON"
         self.mode = 0
+        self.mode_display = 0
+        self.mode_due = 0.0
         self.controlword = 0
         self.target_raw = 0
-        self.demand_counts = 0
+        self.pending: dict[int, int] = {}
         self.offset_counts = 0
         self.status_extra = 0
-        self.fe_since_s: float | None = None
         self.fault_code = 0
-        self.syncs_enabled = 0
-        self.last_sync_wall = 0.0
         self.applied_nm = 0.0
+        self.switch_on_due: float | None = None
+        self.sw_history: collections.deque[int] = collections.deque()
+        self.sync_count = 0
+        self.heartbeat_seen: dict[int, float] = {}
+        self.heartbeat_lost: set[int] = set()
+        self.homing: _Homing | None = None
+        self.events: list[tuple[float, str]] = []  # (monotonic time, what): for tests
 
     # measurements ----------------------------------------------------------------------------
     def _counts(self) -> int:
         q = float(self.plant.x[self.axis])
-        return round(q * self.counts_per_rev / (2 * math.pi)) + self.offset_counts
+        return round(q * self.units_per_rev / (2 * math.pi)) + self.offset_counts
 
-    def _velocity_counts_s(self) -> int:
-        return round(float(self.plant.x[2 + self.axis]) * self.counts_per_rev / (2 * math.pi))
+    def _from_rad_s(self, w: float) -> int:
+        if self.b.velocity_unit == "rpm":
+            return round(w * self.gear * 60 / (2 * math.pi))
+        return round(w * self.units_per_rev / (2 * math.pi))
+
+    def _to_rad_s(self, v: float) -> float:
+        if self.b.velocity_unit == "rpm":
+            return v * 2 * math.pi / 60 / self.gear
+        return v * 2 * math.pi / self.units_per_rev
+
+    def _velocity(self) -> int:
+        return self._from_rad_s(float(self.plant.x[2 + self.axis]))
 
     def _inputs(self) -> int:
         q = float(self.plant.x[self.axis])
         lim = self.plant.params.q_limit_rad
-        return ((DI_NEG_LIMIT if q <= -lim else 0) | (DI_POS_LIMIT if q >= lim else 0)
-                | (DI_HOME if abs(q) <= HOME_SWITCH_HALF_WIDTH_RAD else 0))
+        return ((c.DI_NEGATIVE_LIMIT_SWITCH if q <= -lim else 0)
+                | (c.DI_POSITIVE_LIMIT_SWITCH if q >= lim else 0)
+                | (c.DI_HOME_SWITCH if abs(q) <= HOME_SWITCH_HALF_WIDTH_RAD else 0))
+
+    def true_statusword(self) -> int:
+        sw = c.SW_OF_STATE[self.state] | c.SW_REMOTE | self.status_extra
+        if self._inputs() & (c.DI_NEGATIVE_LIMIT_SWITCH | c.DI_POSITIVE_LIMIT_SWITCH):
+            sw |= c.SW_INTERNAL_LIMIT
+        return sw
 
     def statusword(self) -> int:
-        sw = SW_OF_STATE[self.state] | 0x0200 | self.status_extra
-        if self._inputs() & (DI_NEG_LIMIT | DI_POS_LIMIT):
-            sw |= SW_INTERNAL_LIMIT
-        return sw
+        """What the drive reports: ``statusword_lag_syncs`` SYNCs behind its true state."""
+        if self.b.statusword_lag_syncs and self.sw_history:
+            return self.sw_history[0]
+        return self.true_statusword()
+
+    def _mode_shown(self) -> int:
+        if self.mode_display != self.mode and time.monotonic() >= self.mode_due:
+            self.mode_display = self.mode
+        return self.mode_display
 
     # SDO hooks ---------------------------------------------------------------------------------
     def _on_sdo_read(self, index: int, subindex: int, od: Any) -> int | None:
-        live = {STATUSWORD: self.statusword, MODES_DISPLAY: lambda: self.mode,
-                POSITION_ACTUAL: self._counts, VELOCITY_ACTUAL: self._velocity_counts_s,
-                0x60FD: self._inputs, 0x603F: lambda: self.fault_code}
+        live = {c.STATUSWORD: self.statusword, c.MODES_OF_OPERATION_DISPLAY: self._mode_shown,
+                c.POSITION_ACTUAL_VALUE: self._counts, c.VELOCITY_ACTUAL_VALUE: self._velocity,
+                c.DIGITAL_INPUTS: self._inputs, c.ERROR_CODE: lambda: self.fault_code,
+                c.TORQUE_ACTUAL_VALUE: lambda: round(self.applied_nm / self.unit_nm)}
         fn = live.get(index)
         return None if fn is None else int(fn())
 
     def _on_sdo_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
-        if index == MODES_OF_OPERATION:
-            mode = int(od.decode_raw(data))
-            if mode in (CST_MODE, HOMING_MODE, 0):
-                self.mode = mode  # other modes are refused silently: the display tells
-        elif index == CONTROLWORD:
+        if index == c.MODES_OF_OPERATION:
+            self._set_mode(int(od.decode_raw(data)))
+        elif index == c.CONTROLWORD:
             self.controlword = int(od.decode_raw(data))
             self._state_machine()
 
-    def _param(self, index: int) -> int:
-        var = self.node.sdo[index]
-        assert isinstance(var, canopen.sdo.SdoVariable)
+    def _set_mode(self, mode: int) -> None:
+        if mode in self.b.supported_modes or mode == 0:
+            if mode != self.mode:
+                self.mode = mode
+                self.mode_due = time.monotonic() + self.b.mode_display_delay_s
+                if self.b.mode_display_delay_s <= 0:
+                    self.mode_display = mode
+        # other modes are refused silently (the SDO is acknowledged): 0x6061 tells
+
+    def param(self, index: int, sub: int = 0) -> int:
+        sdo: Any = self.node.sdo
+        var = sdo[index] if sub == 0 else sdo[index][sub]
         return int(var.raw)
 
     # CiA 402 state machine (drive side) -------------------------------------------------------
     def boot(self) -> None:
         self.state = "SWITCH ON DISABLED"  # transitions 0 and 1 happen by themselves
-        self.mode, self.controlword, self.target_raw, self.status_extra = 0, 0, 0, 0
+        self.mode = self.mode_display = 0
+        self.controlword, self.target_raw, self.status_extra = 0, 0, 0
+        self.pending.clear()
+        self.sw_history.clear()
+        self.heartbeat_seen.clear()
+        self.heartbeat_lost.clear()
+        self.switch_on_due, self.homing = None, None
 
     def fault(self, code: int, detail: bytes = b"") -> None:
+        """Enter FAULT (fault reaction: torque off at once) and send the EMCY."""
         if self.state == "FAULT":
             return
-        self.state = "FAULT"  # fault reaction: torque off at once
+        self.state = "FAULT"
         self.fault_code = code
         self._torque(0.0)
-        self.node.emcy.send(code, 0x81 if code & 0xF000 == 0x8000 else 0x01, detail[:5])
+        self.events.append((time.monotonic(), f"fault 0x{code:04X}"))
+        register = c.ER_GENERIC | (c.ER_COMMUNICATION if code & 0xFF00 == 0x8100 else 0) \
+            | (c.ER_PROFILE if code & 0xF000 == 0x8000 and code & 0xFF00 != 0x8100 else 0)
+        self.node.emcy.send(code, register, detail[:5])
+
+    def warn(self, code: int, register: int = c.ER_TEMPERATURE) -> None:
+        """Send a warning EMCY (generic bit clear) and set the statusword's warning bit 7."""
+        self.status_extra |= c.SW_WARNING
+        self.node.emcy.send(code, register)
+
+    def quick_stop_reaction(self) -> None:
+        """Quick stop (transition 11): torque to zero; 0x605A decides where the drive ends."""
+        code = self.param(c.QUICK_STOP_OPTION_CODE)
+        self._torque(0.0)
+        self.state = "QUICK STOP ACTIVE" if c.quick_stop_stays_active(code) \
+            else "SWITCH ON DISABLED"   # codes 0-4: stopped at once, transition 12 follows
+        self.events.append((time.monotonic(), f"quick stop (0x605A = {code})"))
+
+    def abort_connection(self, why: str) -> None:
+        """0x6007 reaction to a lost connection (heartbeat, NMT stop/reset while enabled)."""
+        if self.state not in ("OPERATION ENABLED", "QUICK STOP ACTIVE", "SWITCHED ON"):
+            return
+        code = self.param(c.ABORT_CONNECTION_OPTION_CODE)
+        self.events.append((time.monotonic(), f"abort connection ({why}, 0x6007 = {code})"))
+        if code == c.ABORT_FAULT:
+            self.fault(c.EMCY_HEARTBEAT, why.encode()[:5])
+        elif code == c.ABORT_DISABLE_VOLTAGE:
+            self.state = "SWITCH ON DISABLED"
+            self._torque(0.0)
+        elif code == c.ABORT_QUICK_STOP and self.state == "OPERATION ENABLED":
+            self.quick_stop_reaction()
 
     def _state_machine(self) -> None:
         cw, s = self.controlword, self.state
         if s == "FAULT":
-            if cw & 0x80:
+            if cw & c.CW_FAULT_RESET and not self._last_reset:     # rising edge: transition 15
                 self.state, self.fault_code = "SWITCH ON DISABLED", 0
                 self.node.emcy.reset()
+            self._last_reset = bool(cw & c.CW_FAULT_RESET)
             return
+        self._last_reset = bool(cw & c.CW_FAULT_RESET)
         low = cw & 0x8F
-        if not cw & 0x02:                                   # disable voltage
+        if not cw & 0x02:                                   # disable voltage: 7, 9, 10, 12
             self.state = "SWITCH ON DISABLED"
-        elif not cw & 0x04:                                 # quick stop
-            self.state = "QUICK STOP ACTIVE" if s in ("OPERATION ENABLED", "QUICK STOP ACTIVE") \
-                else "SWITCH ON DISABLED"
-        elif low & 0x07 == 0x06:                            # shutdown
+        elif not cw & 0x04:                                 # quick stop: 7, 10, 11
+            if s == "OPERATION ENABLED":
+                self.quick_stop_reaction()
+            elif s != "QUICK STOP ACTIVE":
+                self.state = "SWITCH ON DISABLED"
+        elif low & 0x87 == 0x06:                            # shutdown: 2, 6, 8
             if s in ("SWITCH ON DISABLED", "SWITCHED ON", "OPERATION ENABLED"):
                 self.state = "READY TO SWITCH ON"
-        elif low == 0x07:                                   # switch on / disable operation
-            if s in ("READY TO SWITCH ON", "OPERATION ENABLED"):
+            self.switch_on_due = None
+        elif low == 0x07:                                   # switch on: 3; disable operation: 5
+            if s == "READY TO SWITCH ON":
+                self._switch_on()
+            elif s == "OPERATION ENABLED":
                 self.state = "SWITCHED ON"
-        elif low == 0x0F:                                   # enable operation
-            if s in ("READY TO SWITCH ON", "SWITCHED ON", "QUICK STOP ACTIVE"):
+        elif low == 0x0F:                                   # enable operation: 4 (3+4), 16
+            if s == "READY TO SWITCH ON":
+                self._switch_on()
+            elif s == "SWITCHED ON":
                 self.state = "OPERATION ENABLED"
+            elif s == "QUICK STOP ACTIVE" and c.quick_stop_stays_active(
+                    self.param(c.QUICK_STOP_OPTION_CODE)):
+                self.state = "OPERATION ENABLED"            # 16: only for codes 5-8
         if self.state != "OPERATION ENABLED":
             self._torque(0.0)
+
+    _last_reset = False
+    _start_prev = False
+
+    def _switch_on(self) -> None:
+        now = time.monotonic()
+        if self.b.switch_on_delay_s <= 0:
+            self.state = "SWITCHED ON"
+            return
+        if self.switch_on_due is None:
+            self.switch_on_due = now + self.b.switch_on_delay_s
+        if now >= self.switch_on_due:
+            self.state, self.switch_on_due = "SWITCHED ON", None
 
     def _torque(self, tau_nm: float) -> None:
         self.applied_nm = self.plant.set_torque(self.axis, tau_nm)
 
-    # one SYNC ---------------------------------------------------------------------------------
+    # PDOs and SYNC ----------------------------------------------------------------------------
     def on_rpdo(self, pdo_map: Any) -> None:
-        for var in pdo_map:
-            if var.index == CONTROLWORD:
-                self.controlword = int(var.raw)
-            elif var.index == TARGET_TORQUE:
-                self.target_raw = int(var.raw)
-            elif var.index == TARGET_POSITION:
-                self.demand_counts = int(var.raw)
+        values = {int(var.index): int(var.raw) for var in pdo_map}
+        if pdo_map.trans_type is not None and pdo_map.trans_type <= 240:
+            self.pending.update(values)          # synchronous: takes effect at the next SYNC
+            return
+        self._latch(values)                      # asynchronous (254/255): at once
+        self._state_machine()
+
+    def _latch(self, values: dict[int, int]) -> None:
+        for index, v in values.items():
+            if index == c.CONTROLWORD:
+                self.controlword = v
+            elif index == c.TARGET_TORQUE:
+                self.target_raw = v
+            elif index == c.MODES_OF_OPERATION:
+                self._set_mode(v)
 
     def on_sync(self) -> None:
-        self.last_sync_wall = time.monotonic()
         prev_cw = self.controlword
+        if self.pending:
+            self._latch(self.pending)
+            self.pending = {}
         self._state_machine()
         enabled = self.state == "OPERATION ENABLED"
-        self.syncs_enabled = self.syncs_enabled + 1 if enabled else 0
-        if enabled and self.mode == CST_MODE:
-            max_raw = self._param(0x6072)
+        if enabled and self.mode == c.CST:
+            max_raw = self.param(c.MAX_TORQUE)
             raw = max(-max_raw, min(max_raw, self.target_raw))
             self._torque(raw * self.unit_nm)  # the 16-bit "DAC" code times its LSB
-            self._check_following_error()
+        elif enabled and self.mode == c.HOMING:
+            self._homing(prev_cw)
         else:
             self._torque(0.0)
-            self.fe_since_s = None
-        if enabled and self.mode == HOMING_MODE:
-            self._homing(prev_cw)
+        self.sync_count += 1
+        self.sw_history.append(self.true_statusword())
+        while len(self.sw_history) > self.b.statusword_lag_syncs:
+            self.sw_history.popleft()
         self._send_tpdos()
 
-    def _check_following_error(self) -> None:
-        window = self._param(FOLLOWING_ERROR_WINDOW)
-        if window == 0xFFFFFFFF:
+    # homing (mode 6) ---------------------------------------------------------------------------
+    def _homing(self, prev_cw: int) -> None:  # noqa: ARG002
+        cw = self.controlword
+        start = bool(cw & c.CW_HOMING_START)
+        if not start:
+            self._start_prev = False
+            self.homing = None
+            self.status_extra &= ~(c.SW_HOMING_ATTAINED | c.SW_HOMING_ERROR | c.SW_TARGET_REACHED)
+            self._torque(0.0)
             return
-        err = abs(self._counts() - self.demand_counts)
-        if err <= window:
-            self.fe_since_s = None
-            return
-        t = self.plant.t_s  # the drive's clock is the simulated physics' clock
-        if self.fe_since_s is None:
-            self.fe_since_s = t
-        if (t - self.fe_since_s) * 1000.0 >= self._param(FOLLOWING_ERROR_TIMEOUT):
-            self.fault(EMCY_FOLLOWING_ERROR, err.to_bytes(4, "little", signed=False)[:4])
+        rising = not self._start_prev
+        self._start_prev = True
+        if rising:
+            method = self.param(c.HOMING_METHOD)
+            self.status_extra &= ~(c.SW_HOMING_ATTAINED | c.SW_HOMING_ERROR | c.SW_TARGET_REACHED)
+            if method not in self.b.homing_methods:
+                self.status_extra |= c.SW_HOMING_ERROR
+                return
+            self.homing = _Homing(self, method)
+        if self.homing is not None:
+            done = self.homing.step()
+            if done is not None:
+                self._torque(0.0)
+                self.homing = None
+                self.status_extra |= (c.SW_HOMING_ATTAINED | c.SW_TARGET_REACHED) if done \
+                    else c.SW_HOMING_ERROR
 
-    def _homing(self, cw: int) -> None:
-        if not cw & 0x10:
-            self.status_extra &= ~(SW_HOMING_ATTAINED | SW_HOMING_ERROR | 0x0400)
-            return
-        if self._param(HOMING_METHOD) in (35, 37):  # home on the current position
-            raw = self._counts() - self.offset_counts
-            self.offset_counts = self._param(HOME_OFFSET) - raw
-            self.status_extra |= SW_HOMING_ATTAINED | 0x0400
-        else:
-            self.status_extra |= SW_HOMING_ERROR
+    def set_home_here(self) -> None:
+        raw = self._counts() - self.offset_counts
+        self.offset_counts = self.param(c.HOME_OFFSET) - raw
 
     def _send_tpdos(self) -> None:
-        values = {STATUSWORD: self.statusword(), MODES_DISPLAY: self.mode,
-                  POSITION_ACTUAL: self._counts(), VELOCITY_ACTUAL: self._velocity_counts_s(),
-                  0x60FD: self._inputs()}
-        for n in (1, 2):
-            tpdo = self.node.tpdo[n]
-            if not tpdo.enabled:
+        values = {c.STATUSWORD: self.statusword(),
+                  c.MODES_OF_OPERATION_DISPLAY: self._mode_shown(),
+                  c.POSITION_ACTUAL_VALUE: self._counts(),
+                  c.VELOCITY_ACTUAL_VALUE: self._velocity(),
+                  c.DIGITAL_INPUTS: self._inputs(), c.ERROR_CODE: self.fault_code,
+                  c.TORQUE_ACTUAL_VALUE: round(self.applied_nm / self.unit_nm)}
+        for tpdo in self.node.tpdo.values():
+            if not tpdo.enabled or tpdo.trans_type is None:
+                continue
+            t = tpdo.trans_type
+            if not (1 <= t <= 240 and self.sync_count % t == 0):
                 continue
             for var in tpdo:
                 if var.index in values:
                     var.raw = values[var.index]
             tpdo.transmit()
 
+    # heartbeat consumer (0x1016) ---------------------------------------------------------------
+    def consumer_entries(self) -> list[tuple[int, float]]:
+        """(producer node id, consumer time [s]) of every active 0x1016 entry."""
+        out = []
+        for sub in (1, 2):
+            v = self.param(c.CONSUMER_HEARTBEAT_TIME, sub)
+            nid, ms = (v >> 16) & 0x7F, v & 0xFFFF
+            if nid and ms:
+                out.append((nid, ms / 1000.0))
+        return out
+
+
+class _Homing:
+    """One homing run (CiA 402 homing mode) driven by the drive's own velocity loop."""
+
+    def __init__(self, drive: SimulatedDrive, method: int) -> None:
+        self.d, self.method = drive, method
+        self.t0 = drive.plant.t_s
+        m = method
+        if m in c.HOMING_ON_CURRENT_POSITION:
+            self.phases: list[tuple[str, int, int]] = []
+        elif m in c.HOMING_ON_LIMIT_SWITCH:          # 17 negative, 18 positive
+            s = -1 if m == 17 else 1
+            self.phases = [("limit_on", s, 1), ("limit_off", -s, 2)]
+        elif m in c.HOMING_ON_LIMIT_SWITCH_AND_INDEX:  # 1 negative, 2 positive
+            s = -1 if m == 1 else 1
+            self.phases = [("limit_on", s, 1), ("limit_off", -s, 2), ("index", -s, 2)]
+        elif m in c.HOMING_ON_HOME_SWITCH or m in c.HOMING_ON_HOME_SWITCH_AND_INDEX:
+            base = m - 16 if m >= 19 else m            # 3-14 ↔ 19-30
+            s = 1 if base in (3, 4, 7, 8, 9, 10) else -1
+            self.phases = [("home_on", s, 1), ("home_off", s, 2)]
+            if m < 19:
+                self.phases.append(("index", s, 2))
+        elif m in c.HOMING_ON_INDEX_PULSE:             # 33 negative, 34 positive
+            self.phases = [("index", -1 if m == 33 else 1, 2)]
+        else:
+            self.phases = [("error", 0, 0)]
+        self.q_prev = float(drive.plant.x[drive.axis])
+
+    def step(self) -> bool | None:
+        """One SYNC; True when homed, False on homing error, None while searching."""
+        d = self.d
+        if not self.phases:
+            d.set_home_here()
+            return True
+        what, sign, speed_sub = self.phases[0]
+        if what == "error" or d.plant.t_s - self.t0 > 60.0:
+            return False
+        q = float(d.plant.x[d.axis])
+        di = d._inputs()
+        limit = di & (c.DI_NEGATIVE_LIMIT_SWITCH | c.DI_POSITIVE_LIMIT_SWITCH)
+        home = di & c.DI_HOME_SWITCH
+        crossed_index = (self.q_prev < 0 <= q) or (self.q_prev > 0 >= q) or q == 0
+        self.q_prev = q
+        hit = {"limit_on": bool(limit), "limit_off": not limit, "home_on": bool(home),
+               "home_off": not home, "index": crossed_index}[what]
+        if limit and what not in ("limit_on", "limit_off"):
+            return False                               # ran into a limit switch: error
+        if hit:
+            self.phases.pop(0)
+            if not self.phases:
+                d.set_home_here()
+                return True
+            what, sign, speed_sub = self.phases[0]
+        w_ref = sign * abs(d._to_rad_s(d.param(c.HOMING_SPEEDS, speed_sub)))
+        w = float(d.plant.x[2 + d.axis])
+        peak = d.param(c.MAX_TORQUE) * d.unit_nm
+        tau = max(-peak, min(peak, 20.0 * (w_ref - w) + 2.0 * math.copysign(1.0, w_ref)))
+        d._torque(tau)
+        return None
+
 
 class DriveRack:
-    """Every simulated drive of one arm on one python-can (virtual) channel."""
+    """Every simulated drive of one arm on one python-can (virtual) channel.
+
+    ``plant_step_s`` > 0: the rack steps the plant by that much at each SYNC (a standalone drive
+    with nothing else owning physics, e.g. ``hil arm`` on ``scara+fake://``); 0: whoever runs the
+    simulation steps it.
+    """
+
+    MONITOR_PERIOD_S = 0.005
 
     def __init__(self, channel: str, plant: ScaraPlant, node_ids: list[int], *,
-                 interface: str = "virtual", sync_timeout_s: float = 2.0,
-                 sync_watchdog_after: int = 20) -> None:
+                 interface: str = "virtual", behaviour: DriveBehaviour | None = None,
+                 plant_step_s: float = 0.0) -> None:
         self.channel, self.interface = channel, interface
-        self.drives = [SimulatedDrive(nid, axis, plant) for axis, nid in enumerate(node_ids)]
-        self.sync_timeout_s = sync_timeout_s
-        #: the watchdog arms only after this many enabled SYNCs (start-up may pause between them)
-        self.sync_watchdog_after = sync_watchdog_after
+        self.plant = plant
+        self.drives = [SimulatedDrive(nid, axis, plant, behaviour)
+                       for axis, nid in enumerate(node_ids)]
+        self.plant_step_s = plant_step_s
         self.network: canopen.Network | None = None
         self._lock = threading.RLock()
         self._stop = threading.Event()
-        self._watchdog: threading.Thread | None = None
+        self._monitor: threading.Thread | None = None
+        self._hb_subscribed: set[int] = set()
         self.sync_count = 0
 
     def drive(self, node_id: int) -> SimulatedDrive:
@@ -280,16 +540,15 @@ class DriveRack:
         for d in self.drives:   # power on: boot-up message, then PRE-OPERATIONAL + heartbeat
             self._boot(d)
         self._stop.clear()
-        if self.sync_timeout_s > 0:
-            self._watchdog = threading.Thread(target=self._watch, name=f"{self.channel}-wdog",
-                                              daemon=True)
-            self._watchdog.start()
+        self._monitor = threading.Thread(target=self._watch, name=f"{self.channel}-hbc",
+                                         daemon=True)
+        self._monitor.start()
 
     def stop(self) -> None:
         self._stop.set()
-        if self._watchdog is not None:
-            self._watchdog.join(1.0)
-            self._watchdog = None
+        if self._monitor is not None:
+            self._monitor.join(1.0)
+            self._monitor = None
         net, self.network = self.network, None
         if net is None:
             return
@@ -322,15 +581,31 @@ class DriveRack:
                 if node_id not in (0, d.node.id):
                     continue
                 if cmd in (0x81, 0x82):
+                    d.abort_connection("NMT reset")
                     self._boot(d, comm_only=cmd == 0x82)
                 elif cmd == 0x01:       # OPERATIONAL: take the PDO mapping the master wrote
                     d.node.rpdo.read()
                     d.node.tpdo.read()
-                    rpdo = d.node.rpdo[1]
-                    if d.on_rpdo not in rpdo.callbacks:
-                        rpdo.add_callback(d.on_rpdo)
-                elif d.state == "OPERATION ENABLED":  # leaving OPERATIONAL while enabled
-                    d.fault(0x8130, b"NMT")
+                    for rpdo in d.node.rpdo.values():
+                        if rpdo.enabled and d.on_rpdo not in rpdo.callbacks:
+                            rpdo.add_callback(d.on_rpdo)
+                    self._watch_heartbeats(d)
+                elif cmd in (0x02, 0x80):  # stopped / pre-operational while enabled
+                    d.abort_connection("NMT stop" if cmd == 0x02 else "NMT pre-operational")
+
+    def _watch_heartbeats(self, d: SimulatedDrive) -> None:
+        assert self.network is not None
+        for nid, _ in d.consumer_entries():
+            if nid not in self._hb_subscribed:
+                self._hb_subscribed.add(nid)
+                self.network.subscribe(0x700 + nid, self._on_heartbeat)
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        nid, now = can_id - 0x700, time.monotonic()
+        with self._lock:
+            for d in self.drives:
+                d.heartbeat_seen[nid] = now
+                d.heartbeat_lost.discard(nid)
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         with self._lock:
@@ -338,15 +613,27 @@ class DriveRack:
             for d in self.drives:
                 if d.node.nmt.state == "OPERATIONAL":
                     d.on_sync()
+            if self.plant_step_s > 0:
+                self.plant.step(self.plant_step_s)
 
     def _watch(self) -> None:
-        while not self._stop.wait(min(0.05, self.sync_timeout_s / 4)):
+        """Heartbeat consumer (CiA 301 7.2.8.3.2.2): monitoring of a producer starts with its
+        first heartbeat; silence beyond the consumer time is a heartbeat event (EMCY 0x8130)."""
+        while not self._stop.wait(self.MONITOR_PERIOD_S):
             now = time.monotonic()
             with self._lock:
                 if self.network is None:
                     return
                 for d in self.drives:
-                    if (d.state == "OPERATION ENABLED"
-                            and d.syncs_enabled >= self.sync_watchdog_after
-                            and now - d.last_sync_wall > self.sync_timeout_s):
-                        d.fault(EMCY_SYNC_LOST, b"SYNC")
+                    if d.node.nmt.state not in ("OPERATIONAL", "PRE-OPERATIONAL"):
+                        continue
+                    for nid, limit_s in d.consumer_entries():
+                        seen = d.heartbeat_seen.get(nid)
+                        if seen is None or nid in d.heartbeat_lost or now - seen <= limit_s:
+                            continue
+                        d.heartbeat_lost.add(nid)
+                        d.events.append((now, f"heartbeat of node {nid} lost"))
+                        if d.state != "FAULT":
+                            if d.param(c.ABORT_CONNECTION_OPTION_CODE) != c.ABORT_FAULT:
+                                d.node.emcy.send(c.EMCY_HEARTBEAT, c.ER_COMMUNICATION)
+                            d.abort_connection(f"heartbeat of node {nid}")

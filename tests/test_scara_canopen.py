@@ -200,7 +200,7 @@ def test_node_ids_come_from_the_device_string():
 @pytest.mark.parametrize("url, match", [
     ("scara+fake://?nodes=1", "two distinct"),
     ("scara+fake://?nodes=1,x", "node ids"),
-    ("scara+canopen://socketcan?nodes=1,2", "names no CAN channel"),
+    ("scara+canopen://socketcan?nodes=1,2", "no CAN channel"),
 ])
 def test_bad_device_strings(url, match):
     with pytest.raises(ValueError, match=match):

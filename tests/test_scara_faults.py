@@ -1,9 +1,10 @@
-"""Safety of the CAN arm: following-error EMCY, silent node, limit switch, lost SYNC, interrupt.
+"""Safety of the CAN arm: following error (host check), silent node, limit switch, dead drive,
+interrupt. Drive-side protection (host silent, bus-off) is in ``test_cia402_protection.py``.
 
 Each must put torque off on every axis, emit a ``safety_stop`` event and raise ``SafetyStop``.
 Stated detection times: a silent node within ``heartbeat_timeout_s`` (default 0.5 s) plus one
-control period; a following error after ``fe_timeout_ms`` of plant time beyond ``fe_window_rad``;
-lost SYNC after the drives' ``sync_timeout_s`` (wall time, default 2 s).
+control period; a following error after ``fe_timeout_ms`` of the run's clock beyond
+``fe_window_rad``.
 """
 
 from __future__ import annotations
@@ -12,11 +13,11 @@ import math
 import re
 import time
 
-import can
 import pytest
 
 from drivers.errors import SafetyStop
 from drivers.factory import open_device
+from hil.clock import SimClock
 from sim_backends.scara import ScaraPlant
 
 DT = 0.005
@@ -26,7 +27,7 @@ def _open(plant: ScaraPlant, query: str = ""):
     return open_device(f"scara+fake://?nodes=1,2{query}", name="arm", plant=plant)
 
 
-def _run_until_stop(dev, plant, command, max_ticks=2000, sleep_s=0.0):
+def _run_until_stop(dev, plant, command, max_ticks=2000, sleep_s=0.0, clock=None):
     for k in range(max_ticks):
         try:
             dev.read()
@@ -34,6 +35,8 @@ def _run_until_stop(dev, plant, command, max_ticks=2000, sleep_s=0.0):
         except SafetyStop as stop:
             return k, stop
         plant.step(DT)
+        if clock is not None:
+            clock.sleep_until((k + 1) * DT)
         if sleep_s:
             time.sleep(sleep_s)
     raise AssertionError("no safety stop")
@@ -50,27 +53,23 @@ def _assert_safe(dev, plant, reason_pattern):
         dev.read()
 
 
-def test_following_error_emcy_stops_every_axis():
+def test_following_error_is_checked_on_the_host_in_torque_mode():
+    # CiA 402: 0x6065/0x6066 belong to the position modes; a CST drive ignores them, so the
+    # host checks the following error (fe_timeout_ms of the run's clock: plant time here)
     plant = ScaraPlant()
-    dev = _open(plant, "&fe_window_rad=0.05&fe_timeout_ms=20")
-    sniffer = can.Bus(channel=dev.card.bus_kwargs["channel"], interface="virtual")
+    clock = SimClock()
+    dev = open_device("scara+fake://?nodes=1,2&fe_window_rad=0.05&fe_timeout_ms=20",
+                      name="arm", plant=plant, clock=clock)
     try:
-        # the reference runs away from a joint that gets no torque: the drive's monitor trips
         k, stop = _run_until_stop(dev, plant, {"tau1_nm": 0.0, "tau2_nm": 0.3,
-                                               "q1_ref_rad": 0.3, "q2_ref_rad": 0.0})
-        assert "EMCY 0x8611 (following error)" in stop.reason
-        assert 4 <= k <= 8                          # 20 ms of plant time at a 5 ms period
+                                               "q1_ref_rad": 0.3, "q2_ref_rad": 0.0}, clock=clock)
+        assert "node 1: following error 0.300 rad beyond the window 0.05 rad" in stop.reason
+        assert k == 4                               # 20 ms of run time at a 5 ms period
         _assert_safe(dev, plant, "following error")
-        assert dev.card.status(0).state == "FAULT"
-        assert dev.card.status(1).state == "QUICK STOP ACTIVE"
-        emcy = []
-        while (msg := sniffer.recv(timeout=0.05)) is not None:
-            if msg.arbitration_id == 0x081:
-                emcy.append(bytes(msg.data))
-        assert emcy and emcy[0][:3] == bytes([0x11, 0x86, 0x81])  # code 0x8611, register
+        assert {dev.card.status(a).state for a in range(2)} == {"QUICK STOP ACTIVE"}
+        assert dev.rack.drive(1).param(0x6065) == 0xFFFFFFFF   # not written: not honoured
     finally:
         dev.close()
-        sniffer.shutdown()
 
 
 def test_silenced_heartbeat_is_detected():
@@ -107,25 +106,6 @@ def test_limit_switch_turns_torque_off():
         dev.close()
 
 
-def test_lost_sync_faults_the_drives():
-    plant = ScaraPlant()
-    dev = _open(plant, "&sync_timeout_s=0.1")
-    try:
-        for _ in range(dev.rack.sync_watchdog_after + 5):
-            dev.read()
-            dev.apply({"tau1_nm": 0.1, "tau2_nm": 0.1})
-            plant.step(DT)
-        deadline = time.monotonic() + 5.0            # the master stops sending SYNC …
-        while dev.rack.drive(1).state != "FAULT" and time.monotonic() < deadline:
-            time.sleep(0.02)
-        assert list(plant.tau_nm) == [0.0, 0.0]      # … the drives' fault reaction: torque off
-        with pytest.raises(SafetyStop, match="SYNC lost"):
-            dev.apply({"tau1_nm": 0.1, "tau2_nm": 0.1})
-        _assert_safe(dev, plant, "SYNC lost")
-    finally:
-        dev.close()
-
-
 def test_dead_drive_times_out_and_stops():
     plant = ScaraPlant()
     dev = _open(plant, "&tpdo_timeout_s=0.1")
@@ -157,7 +137,7 @@ def test_interrupt_during_a_cycle_quick_stops(monkeypatch):
         monkeypatch.setattr(card, "exchange", interrupted)
         with pytest.raises(KeyboardInterrupt):
             dev.apply({"tau1_nm": 0.5, "tau2_nm": 0.5})
-        assert calls["n"] == 2                      # the quick stop went out
+        assert calls["n"] == 1                      # the quick stop went out by the card itself
         _assert_safe(dev, plant, "interrupt")
     finally:
         dev.close()
