@@ -4,35 +4,40 @@ drives on a virtual bus) in a small lockstep loop; PD > FLC > ANFC on RMS and e_
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from drivers.factory import open_device
-from hil.config import load_file, load_text
 from hil.errors import ConfigError
+from hil.experiment import load_experiment
 from hil.studies import get_study
-from hil.studies.base import RobotSpec, RunData, RunResult
+from hil.studies.base import RunData, RunResult
 from hil.studies.p3_scara import P3Scara
+from hil.studies.p3_scara.agents import ScaraAgent
+from tests.config_variants import expect_error, line_of, variant
 
 EXPERIMENT = Path(__file__).resolve().parents[1] / "experiments" / "p3_scara.yaml"
+FEEDFORWARD = EXPERIMENT.parent / "p3_ff.npz"
 
 
-def _robots(doc) -> dict[str, RobotSpec]:
-    out = {}
-    for name, r in doc["robots"].items():
-        init = {k: v.as_float() for k, v in r["initial"].items()}
-        out[name] = RobotSpec(name, r["role"].as_str(), r["model"].as_str(), init)
-    return out
-
-
-def _study(doc=None) -> P3Scara:
-    doc = doc if doc is not None else load_file(EXPERIMENT)
-    study = get_study("p3_scara")
+def _study(path: Path = EXPERIMENT) -> P3Scara:
+    study = load_experiment(path).study
     assert isinstance(study, P3Scara)
-    study.configure(doc, _robots(doc))
     return study
+
+
+def _variant(tmp_path: Path, old: str, new: str) -> tuple[Path, str]:
+    """The experiment with one edit, beside a copy of its feed-forward file."""
+    shutil.copy(FEEDFORWARD, tmp_path / FEEDFORWARD.name)
+    return variant(EXPERIMENT, tmp_path, old, new)
+
+
+def test_registered_under_its_name():
+    assert isinstance(get_study("p3_scara"), P3Scara)
+    assert ScaraAgent.command_keys == ("tau1_nm", "tau2_nm")
 
 
 def _run(study: P3Scara, spec, duration_s: float, period_s: float) -> RunData:
@@ -117,41 +122,103 @@ def test_plots_in_the_style_of_the_paper(tmp_path: Path):
 
 
 def test_missing_feedforward_file_is_one_line(tmp_path: Path):
-    text = EXPERIMENT.read_text(encoding="utf-8")
-    path = tmp_path / "p3.yaml"
-    path.write_text(text, encoding="utf-8")
-    with pytest.raises(ConfigError) as info:
-        _study(load_file(path))
-    msg = str(info.value)
-    assert "\n" not in msg and "feedforward.path" in msg and "hil train-feedforward" in msg
-    assert msg.startswith(f"{path}:")
+    path, text = variant(EXPERIMENT, tmp_path, "feedforward: {path: p3_ff.npz}",
+                         "feedforward: {path: p3_ff.npz}")
+    expect_error(path, line_of(text, "p3_ff.npz}"), "feedforward.path",
+                 r"no feed-forward file '.*p3_ff.npz' .*hil train-feedforward")
+
+
+def test_unreadable_feedforward_file_is_one_line(tmp_path: Path):
+    path, text = variant(EXPERIMENT, tmp_path, "feedforward: {path: p3_ff.npz}",
+                         "feedforward: {path: bad.npz}")
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    expect_error(path, line_of(text, "bad.npz}"), "feedforward.path", r"cannot load '.*bad.npz'")
+
+
+def test_anfc_needs_a_feedforward_section(tmp_path: Path):
+    path, text = variant(EXPERIMENT, tmp_path, "feedforward: {path: p3_ff.npz}", "")
+    # a missing section: the line where the file's mapping starts
+    expect_error(path, line_of(text, "experiment:"), "feedforward",
+                 r"missing required field \(the anfc controller ANFC")
 
 
 def test_disabled_controllers_need_no_feedforward(tmp_path: Path):
-    text = EXPERIMENT.read_text(encoding="utf-8").replace(
-        "feedforward: {path: p3_ff.npz}", "feedforward: {path: nowhere.npz}")
-    text += "\n"
-    doc = load_text(text.replace("  ANFC: {kind: anfc,", "  ANFC: {enabled: false, kind: anfc,"),
-                    str(tmp_path / "p3.yaml"))
-    assert [s.controller for s in _study(doc).runs()] == ["PD", "FLC"]
+    variant(EXPERIMENT, tmp_path, "feedforward: {path: p3_ff.npz}",
+            "feedforward: {path: nowhere.npz}", name="base.yaml")
+    path, _ = variant(tmp_path / "base.yaml", tmp_path, "  ANFC: {kind: anfc,",
+                      "  ANFC: {enabled: false, kind: anfc,")
+    assert [s.controller for s in _study(path).runs()] == ["PD", "FLC"]
 
 
-@pytest.mark.parametrize("old, new, field", [
-    ("PD:   {kind: pd, kp: [20, 10], kd: [2, 1]}", "PD:   {kind: pd, kp: [20, 10]}",
-     "controllers.PD.kd"),
-    ("PD:   {kind: pd,", "PD:   {kind: pid,", "controllers.PD.kind"),
-    ("k_min: [3, 1.5]", "k_min: [4, 1.5]", "controllers.ANFC.k"),
-    ("reference: {amplitude_deg: 50,", "reference: {amplitude: 50,", "reference.amplitude"),
-    ("model: scara", "model: epuck1", "robots.arm.model"),
+def test_pd_only_sibling_runs_pd_alone():
+    study = _study(EXPERIMENT.parent / "p3_pd_only.yaml")
+    assert [s.controller for s in study.runs()] == ["PD"] and study.ff is None
+
+
+PD = "PD:   {kind: pd, kp: [20, 10], kd: [2, 1]}"
+ANFC = "ANFC: {kind: anfc, k: [3, 1.5],"
+
+
+@pytest.mark.parametrize("old, new, at, field, message", [
+    (PD, "PD:   {kind: pd, kp: [20, 10]}", None, "controllers.PD.kd",
+     "missing required field"),
+    ("PD:   {kind: pd,", "PD:   {kind: pid,", None, "controllers.PD.kind",
+     "'pid' is not one of anfc, flc, pd"),
+    ("k_min: [3, 1.5]", "k_min: [4, 1.5]", ANFC, "controllers.ANFC.k",
+     r"k must lie within \[k_min, k_max\]"),
+    ("reference: {amplitude_deg: 50,", "reference: {amplitude: 50,", None,
+     "reference.amplitude", r"unknown key \(did you mean 'amplitude_deg'\?\)"),
+    ("model: scara", "model: epuck1", None, "robots.arm.model",
+     "'epuck1' is not one of scara"),
+    # cases that had no error test before the typed sections
+    ("frequency_hz: 0.056}", "frequency_hz: 0}", None, "reference.frequency_hz",
+     "must be > 0, got 0"),
+    ("{amplitude_deg: 50,", "{amplitude_deg: 150,", None, "reference.amplitude_deg",
+     "must be <= 135, got 150"),
+    (PD, "PD:   {kind: pd, kp: [20, x], kd: [2, 1]}", None, "controllers.PD.kp[1]",
+     r"expected a number, got a string \('x'\)"),
+    (PD, "PD:   {kind: pd, kp: [20, 10, 5], kd: [2, 1]}", None, "controllers.PD.kp",
+     "expected at most 2 items, got 3"),
+    (PD, "PD:   {kind: pd, kp: -20, kd: [2, 1]}", None, "controllers.PD.kp[0]",
+     "must be >= 0, got -20"),
+    (PD, "PD:   {kind: pd, kp: [20, 10], kd: [2, 1], enabled: maybe}", None,
+     "controllers.PD.enabled", r"expected true or false, got a string \('maybe'\)"),
+    ("lambda: [0.1, 0.1]", "lamda: [0.1, 0.1]", None, "controllers.ANFC.lamda",
+     r"unknown key \(did you mean 'lambda'\?\)"),
+    ("paper: {}", "paper: {plant: {fc1: 0.9}}", None, "cases.paper.plant.fc1",
+     r"unknown key \(did you mean 'fc1_nm'\?\)"),
+    ("paper: {}", "paper: {plant: {fc1_nm: high}}", None,
+     "cases.paper.plant.fc1_nm", r"expected a number, got a string \('high'\)"),
+    ("paper: {}", "paper: {friction: 1}", None, "cases.paper.friction",
+     "unknown key"),
+    ("emax_after_s: 2.0", "emax_after_s: -1", None, "paper.emax_after_s",
+     "must be >= 0, got -1"),
+    ("emax_after_s: 2.0", "emax_after: 2.0", None, "paper.emax_after",
+     r"unknown key \(did you mean 'emax_after_s'\?\)"),
+    ('figures: "Figs. 8-22"', "figures: 8", None, "paper.figures",
+     r"expected a string, got a number \(8\)"),
+    ("initial: {q1_rad: 0.174533,", "initial: {q_rad: 0.174533,", None,
+     "robots.arm.initial", "unknown initial quantity 'q_rad' .q1_rad, q2_rad"),
 ])
-def test_bad_sections_name_file_line_and_field(old, new, field):
-    text = EXPERIMENT.read_text(encoding="utf-8")
-    assert old in text
-    doc = load_text(text.replace(old, new), str(EXPERIMENT))
+def test_bad_sections_name_file_line_and_field(tmp_path: Path, old, new, at, field, message):
+    path, text = _variant(tmp_path, old, new)
+    expect_error(path, line_of(text, new if at is None else at), field, message)
+
+
+def test_all_controllers_disabled_is_an_error(tmp_path: Path):
+    path, text = _variant(tmp_path, "  PD:   {kind: pd,", "  PD:   {enabled: false, kind: pd,")
+    for kind in ("FLC:  {kind: flc,", "ANFC: {kind: anfc,"):
+        text = text.replace(kind, kind.replace("{", "{enabled: false, "))
+    path.write_text(text)
+    expect_error(path, line_of(text, "  PD:"), "controllers", "no controllers")
+
+
+def test_two_robots_are_refused(tmp_path: Path):
+    path, _ = _variant(tmp_path, "  arm: {role: arm,",
+                       "  arm2: {role: arm, model: scara, initial: {}}\n  arm: {role: arm,")
     with pytest.raises(ConfigError) as info:
-        _study(doc)
-    msg = str(info.value)
-    assert "\n" not in msg and field in msg and msg.startswith(f"{EXPERIMENT}:")
+        load_experiment(path)
+    assert str(info.value) == "robots: P3 drives exactly one arm, got 2 robots (arm2, arm)"
 
 
 def test_hil_run_through_the_runner_short(tmp_path: Path):
@@ -160,7 +227,9 @@ def test_hil_run_through_the_runner_short(tmp_path: Path):
     from hil.cli import main
 
     child = tmp_path / "p3_short.yaml"
-    child.write_text(f"extends: {EXPERIMENT}\nduration_s: 2.0\n", encoding="utf-8")
+    # relative paths of a section start at the child's folder: name the network absolutely
+    child.write_text(f"extends: {EXPERIMENT}\nduration_s: 2.0\n"
+                     f"feedforward: {{path: {FEEDFORWARD}}}\n", encoding="utf-8")
     out = tmp_path / "out"
     main(["run", str(child), "--backend", "sim", "--out", str(out), "--no-plots"])
     import json
