@@ -39,6 +39,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                     help="with --tcp and --model epuck2: speak the WiFi protocol, not sercom")
     ep.add_argument("--baud-emulation", action="store_true",
                     help="each byte takes its 115200 8N1 wire time")
+    ep.add_argument("--no-wifi-stream", action="store_true",
+                    help="with --wifi: one answer per command instead of the radio's stream")
+    ep.add_argument("--wifi-loop-s", type=float, default=0.010, metavar="S",
+                    help="with --wifi: period of the radio's loop [s] (firmware: 0.010)")
     ep.set_defaults(func=cmd_fake_epuck)
 
     probe = subparsers.add_parser(
@@ -57,6 +61,8 @@ def cmd_fake_epuck(args: argparse.Namespace) -> int:
         raise HilError("fake epuck: --count must be at least 1")
     if args.wifi and (args.tcp is None or args.model != "epuck2"):
         raise HilError("fake epuck: --wifi needs --tcp PORT and --model epuck2")
+    if not args.wifi_loop_s > 0:
+        raise HilError("fake epuck: --wifi-loop-s must be > 0")
     fakes: list[FakeEPuck] = []
     stop = threading.Event()
 
@@ -73,7 +79,9 @@ def cmd_fake_epuck(args: argparse.Namespace) -> int:
             fake = FakeEPuck(plant, model=args.model,
                              transport="tcp" if args.tcp is not None else "pty", tcp_port=port,
                              wifi=args.wifi, time_mode="wall",
-                             baud_emulation=args.baud_emulation, name=name)
+                             baud_emulation=args.baud_emulation,
+                             wifi_stream=not args.no_wifi_stream, wifi_loop_s=args.wifi_loop_s,
+                             name=name)
             try:
                 fake.start()
             except OSError as exc:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-import select
+import selectors
 import signal
 import subprocess
 import sys
@@ -11,6 +11,13 @@ import time
 from pathlib import Path
 
 HIL = [sys.executable, "-m", "hil.cli"]
+
+
+def _ready(f: object, timeout_s: float) -> bool:
+    """poll(2), not select(): select() fails for descriptors >= 1024."""
+    with selectors.PollSelector() as sel:
+        sel.register(f, selectors.EVENT_READ)  # type: ignore[arg-type]
+        return bool(sel.select(timeout_s))
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -19,8 +26,7 @@ def _lines(proc: subprocess.Popen[str], n: int, timeout_s: float = 15.0) -> list
     out: list[str] = []
     end = time.monotonic() + timeout_s
     while len(out) < n and time.monotonic() < end:
-        r, _, _ = select.select([proc.stdout], [], [], 0.2)
-        if r:
+        if _ready(proc.stdout, 0.2):
             line = proc.stdout.readline()
             if not line:
                 break
@@ -31,11 +37,11 @@ def _lines(proc: subprocess.Popen[str], n: int, timeout_s: float = 15.0) -> list
 def _raw(path: str, data: bytes) -> bytes:
     fd = os.open(path, os.O_RDWR | os.O_NOCTTY)
     try:
-        while select.select([fd], [], [], 0.05)[0]:
+        while _ready(fd, 0.05):
             os.read(fd, 4096)                       # the boot banner
         os.write(fd, data)
         got = b""
-        while select.select([fd], [], [], 0.3)[0]:
+        while _ready(fd, 0.3):
             got += os.read(fd, 4096)
             if got.endswith(b"\r\n") and b"HW version" in got:
                 break
