@@ -703,7 +703,11 @@ class EPuckRobot(DiffDriveRobot):
 
     # ---- public API ----------------------------------------------------------------------
     def set_wheel_speeds_rad_s(self, left_rad_s: float, right_rad_s: float) -> tuple[float, float]:
-        """Command wheel speeds [rad/s]; returns the applied speeds (whole steps/s, clamped)."""
+        """Command wheel speeds [rad/s]; returns the applied speeds (whole steps/s, clamped).
+
+        :raises SafetyStop: the link stayed unusable or did not come back (the robot was told
+            to stop where the link allowed it).
+        """
         cmd = proto.speed_command_rad_s(left_rad_s, right_rad_s, self.model)
         if cmd.clamped:
             self._stats["clamps"] += 1
@@ -746,7 +750,11 @@ class EPuckRobot(DiffDriveRobot):
             self.emit("stop_failed", f"stop not confirmed: {exc}")
 
     def read(self) -> dict[str, float]:
-        """Unwrapped step counters, wheel angles [rad] and (when asked) proximity and battery."""
+        """Unwrapped step counters, wheel angles [rad] and (when asked) proximity and battery.
+
+        :raises DeviceOperationError: a reply that parses but makes no sense (``Q`` not 2 values).
+        :raises SafetyStop: the link stayed unusable or did not come back.
+        """
         return self._guarded(self._read)
 
     def _read(self) -> dict[str, float]:
@@ -801,7 +809,10 @@ class EPuckRobot(DiffDriveRobot):
         return out
 
     def snapshot(self) -> dict[str, Any]:
-        """Model, firmware, selector, battery and proximity (what ``hil probe`` prints)."""
+        """Model, firmware, selector, battery and proximity (what ``hil probe`` prints).
+
+        :raises SafetyStop: the link stayed unusable or did not come back.
+        """
         info: dict[str, Any] = {"model": self.model, "protocol": self.protocol,
                                 "version": self.version.version if self.version else "",
                                 "hw_version": self.version.hw_version if self.version else ""}
