@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from drivers.errors import DeviceError
 from hil.errors import HilError
 
 #: Modules that add their own subcommands with ``register(subparsers)``.
-_PLUGINS = ("hil.cli_run", "hil.cli_epuck", "hil.cli_vision", "hil.cli_scara")
+_PLUGINS = ("hil.cli_run", "hil.cli_epuck", "hil.cli_vision", "hil.cli_scara", "hil.docs")
 
 
 _EPILOG = """\
@@ -60,6 +61,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("hil: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - a bug in hil still gets one line, not a traceback
+        if os.environ.get("HIL_TRACEBACK"):
+            raise
+        print(f"hil: internal error: {type(exc).__name__}: {exc} (HIL_TRACEBACK=1 shows where)"
+              .splitlines()[0], file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":
