@@ -200,7 +200,6 @@ class RunBus:
         self.session = zenoh.open(zenoh_config(endpoints))
         self._publishers: dict[str, Any] = {}
         self._closed = False
-        self._subscribers: list[Any] = []
 
     def peer_endpoints(self) -> BusEndpoints:
         """Endpoints for another session (agent, recorder) to join this run's bus."""
@@ -227,17 +226,12 @@ class RunBus:
     def put(self, key: str, msg: Mapping[str, Any]) -> None:
         self.publisher(key).put(encode(msg))
 
-    def subscribe(self, key: str, callback: Any) -> None:
-        self._subscribers.append(self.session.declare_subscriber(key, callback))
-
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         for pub in self._publishers.values():
             pub.undeclare()
-        for sub in self._subscribers:
-            sub.undeclare()
         self.session.close()
 
     def __enter__(self) -> RunBus:
@@ -291,16 +285,3 @@ def _bind(inbox: Inbox, src: str) -> Any:
 
 class BusTimeoutError(HilError):
     """Lockstep waited too long for a sample: a peer is gone."""
-
-
-def wait_until_joined(session: zenoh.Session, expected_peers: int, timeout_s: float = 5.0) -> None:
-    """Block until ``session`` sees ``expected_peers`` peers (so the first samples are not lost)."""
-    import time
-
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if len(list(session.info.peers_zid())) >= expected_peers:
-            return
-        time.sleep(0.002)
-    raise BusTimeoutError(f"bus: only {len(list(session.info.peers_zid()))} of {expected_peers} "
-                     "peers joined")

@@ -6,18 +6,6 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
-from dataclasses import dataclass
-
-
-@dataclass(frozen=True)
-class Pose2D:
-    """A planar pose in the table frame: position [m], heading [rad, CCW from +x]."""
-
-    x_m: float
-    y_m: float
-    theta_rad: float
-    stale: bool = False
 
 
 class PoseSource(ABC):
@@ -44,12 +32,3 @@ class PoseSource(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def pose_reading(pose: Pose2D) -> dict[str, float]:
-    """The reading dict of a planar pose."""
-    return {"x_m": pose.x_m, "y_m": pose.y_m, "theta_rad": pose.theta_rad,
-            "stale": 1.0 if pose.stale else 0.0}
-
-
-Reading = Mapping[str, float]

@@ -162,11 +162,3 @@ def read_table(path: Path) -> dict[str, dict[str, np.ndarray]]:
 def read_run(folder: Path, spec: RunSpec) -> RunData:
     return RunData(spec=spec, states=read_table(folder / "states.csv"),
                    commands=read_table(folder / "commands.csv"), folder=folder)
-
-
-def read_events(folder: Path) -> list[dict[str, str]]:
-    path = folder / "events.csv"
-    if not path.exists():
-        return []
-    with path.open(newline="", encoding="utf-8") as fh:
-        return list(csv.DictReader(fh))
