@@ -162,6 +162,7 @@ class SimulatedDrive:
         self.heartbeat_lost: set[int] = set()
         self.homing: _Homing | None = None
         self.events: list[tuple[float, str]] = []  # (monotonic time, what): for tests
+        self.on_consumer: Any = None               # set by the rack: subscribe to a producer
 
     # measurements ----------------------------------------------------------------------------
     def _counts(self) -> int:
@@ -220,6 +221,10 @@ class SimulatedDrive:
         elif index == c.CONTROLWORD:
             self.controlword = int(od.decode_raw(data))
             self._state_machine()
+        elif index == c.CONSUMER_HEARTBEAT_TIME and self.on_consumer is not None:
+            nid = (int.from_bytes(bytes(data[:4]), "little") >> 16) & 0x7F
+            if nid:
+                self.on_consumer(nid)      # monitoring starts with the producer's next heartbeat
 
     def _set_mode(self, mode: int) -> None:
         if mode in self.b.supported_modes or mode == 0:
@@ -535,6 +540,7 @@ class DriveRack:
         self.network = net
         for d in self.drives:
             net.add_node(d.node)
+            d.on_consumer = self._subscribe_heartbeat
         net.subscribe(0x000, self._on_nmt)
         net.subscribe(0x080, self._on_sync)
         for d in self.drives:   # power on: boot-up message, then PRE-OPERATIONAL + heartbeat
@@ -550,6 +556,7 @@ class DriveRack:
             self._monitor.join(1.0)
             self._monitor = None
         net, self.network = self.network, None
+        self._hb_subscribed.clear()
         if net is None:
             return
         for d in self.drives:
@@ -589,16 +596,13 @@ class DriveRack:
                     for rpdo in d.node.rpdo.values():
                         if rpdo.enabled and d.on_rpdo not in rpdo.callbacks:
                             rpdo.add_callback(d.on_rpdo)
-                    self._watch_heartbeats(d)
                 elif cmd in (0x02, 0x80):  # stopped / pre-operational while enabled
                     d.abort_connection("NMT stop" if cmd == 0x02 else "NMT pre-operational")
 
-    def _watch_heartbeats(self, d: SimulatedDrive) -> None:
-        assert self.network is not None
-        for nid, _ in d.consumer_entries():
-            if nid not in self._hb_subscribed:
-                self._hb_subscribed.add(nid)
-                self.network.subscribe(0x700 + nid, self._on_heartbeat)
+    def _subscribe_heartbeat(self, nid: int) -> None:
+        if self.network is not None and nid not in self._hb_subscribed:
+            self._hb_subscribed.add(nid)
+            self.network.subscribe(0x700 + nid, self._on_heartbeat)
 
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         nid, now = can_id - 0x700, time.monotonic()
