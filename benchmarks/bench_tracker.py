@@ -1,61 +1,159 @@
-"""Tracker time per frame for 8 robots vs raw ArucoDetector.detectMarkers on the same frames.
+"""Tracker accuracy and time per frame on frames from the independent ray-cast renderer.
 
-Frames are rendered beforehand (reference scene: tilted camera at 1 m, 5 cm markers 5 cm high);
-only detection/tracking is timed, single-threaded (cv2.setNumThreads(1)). Writes
-benchmarks/results/bench_tracker.json. Run: .venv/bin/python benchmarks/bench_tracker.py
+Frames: ``vision.raycast`` (each pixel ray-cast through the lens model, exact marker bits, jittered
+supersampling, blur, noise — not ``vision.synthetic``'s warp) of the reference scene: tilted
+camera at 1 m, 8 robots with 5 cm markers 5 cm above the table, at 640×480 and 1280×720.
+
+Accuracy: mean/max position and heading error of the raw measurements, found fraction and id
+swaps, for the corner refinements ``edge`` (default), ``subpix`` with the old 1.0-module window
+and with OpenCV's default 0.3-module window.
+
+Time (1280×720 and 640×480, single thread): the tracker (default options) against raw
+``ArucoDetector.detectMarkers`` built with the tracker's own detector parameters, interleaved
+frame by frame in the same run (the order alternates each rep); the ratio of the two per rep,
+reported as median and spread (min-max) over reps. Rendering is not timed.
+
+Writes benchmarks/results/bench_tracker.json. Run: .venv/bin/python benchmarks/bench_tracker.py
+(``--frames N --reps N`` to change the defaults; rendering takes ~1 s per 1280×720 frame).
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
+import math
 import platform
 import statistics
 import time
 from pathlib import Path
 
 import cv2
+import numpy as np
 
-from vision.scenes import reference_scene
+from vision.raycast import RaycastCamera
+from vision.scenes import Scene, reference_scene
 from vision.tracker import Tracker
 
-FRAMES = 40
-REPEATS = 3
+METHODS = {"edge": {"corner_refinement": "edge"},
+           "subpix 1.0 (old)": {"corner_refinement": "subpix", "subpix_window": 1.0},
+           "subpix 0.3 (OpenCV default)": {"corner_refinement": "subpix", "subpix_window": 0.3}}
+DT_S = 0.37  # between frames: robots spread over the ellipse in few frames
 
 
-def bench(width: int, height: int) -> dict[str, float]:
-    scene = reference_scene(width, height, n_robots=8)
-    frames = [scene.camera.render_scene(scene.arena, scene.poses(0.1 * k)) for k in range(FRAMES)]
-    raw = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(scene.arena.dictionary_id()))
-    raw_t, trk_t = [], []
-    for _ in range(REPEATS):
-        t0 = time.perf_counter()
-        for img in frames:
-            raw.detectMarkers(img)
-        raw_t.append((time.perf_counter() - t0) / FRAMES)
-        tracker = Tracker(scene.arena, scene.model)
-        t0 = time.perf_counter()
-        for k, img in enumerate(frames):
-            tracker.process(img, 0.1 * k)
-        trk_t.append((time.perf_counter() - t0) / FRAMES)
-    r, t = min(raw_t), min(trk_t)
-    return {"raw_ms": 1e3 * r, "tracker_ms": 1e3 * t, "ratio": t / r, "tracker_fps": 1 / t,
-            "raw_fps": 1 / r, "raw_ms_median": 1e3 * statistics.median(raw_t),
-            "tracker_ms_median": 1e3 * statistics.median(trk_t)}
+def render(scene: Scene, frames: int) -> list[tuple[float, dict, np.ndarray]]:
+    cam = RaycastCamera(scene.model, scene.camera.rvec, scene.camera.tvec)
+    out = []
+    for k in range(frames):
+        truth = scene.poses(DT_S * k)
+        out.append((DT_S * k, truth, cam.render(scene.arena, truth)))
+    return out
+
+
+def tracker_for(scene: Scene, **options: object) -> Tracker:
+    arena = dataclasses.replace(scene.arena,
+                                tracker=dataclasses.replace(scene.arena.tracker, **options))
+    return Tracker(arena, scene.model)
+
+
+def accuracy(scene: Scene, frames: list[tuple[float, dict, np.ndarray]],
+             **options: object) -> dict[str, float]:
+    tracker = tracker_for(scene, **options)
+    pos, head, found, total, swaps = [], [], 0, 0, 0
+    for t, truth, img in frames:
+        out = tracker.process(img, t)
+        for name, p in truth.items():
+            total += 1
+            m = out.measured.get(name)
+            if m is None:
+                continue
+            found += 1
+            nearest = min(truth, key=lambda n: math.hypot(truth[n]["x_m"] - m[0],
+                                                          truth[n]["y_m"] - m[1]))
+            swaps += nearest != name
+            pos.append(math.hypot(m[0] - p["x_m"], m[1] - p["y_m"]))
+            head.append(abs(math.remainder(m[2] - p["theta_rad"], math.tau)))
+    return {"pos_mean_mm": 1e3 * float(np.mean(pos)), "pos_max_mm": 1e3 * float(np.max(pos)),
+            "head_mean_deg": math.degrees(float(np.mean(head))),
+            "head_max_deg": math.degrees(float(np.max(head))),
+            "found": found / total, "id_swaps": swaps}
+
+
+def timing(scene: Scene, frames: list[tuple[float, dict, np.ndarray]],
+           reps: int) -> dict[str, object]:
+    probe = tracker_for(scene)
+    raw = cv2.aruco.ArucoDetector(probe.detector.getDictionary(),
+                                  probe.detector.getDetectorParameters(),
+                                  probe.detector.getRefineParameters())
+    ratios, raw_ms, trk_ms = [], [], []
+    for rep in range(reps):
+        tracker = tracker_for(scene)
+        r_t = k_t = 0.0
+        for t, _, img in frames:
+            def run_raw(img: np.ndarray = img) -> float:
+                t0 = time.perf_counter()
+                raw.detectMarkers(img)
+                return time.perf_counter() - t0
+
+            def run_tracker(img: np.ndarray = img, t: float = t,
+                            tracker: Tracker = tracker) -> float:
+                t0 = time.perf_counter()
+                tracker.process(img, t)
+                return time.perf_counter() - t0
+
+            if rep % 2 == 0:
+                r_t += run_raw()
+                k_t += run_tracker()
+            else:
+                k_t += run_tracker()
+                r_t += run_raw()
+        raw_ms.append(1e3 * r_t / len(frames))
+        trk_ms.append(1e3 * k_t / len(frames))
+        ratios.append(k_t / r_t)
+    return {"raw_ms_median": statistics.median(raw_ms),
+            "tracker_ms_median": statistics.median(trk_ms),
+            "ratio_median": statistics.median(ratios), "ratio_min": min(ratios),
+            "ratio_max": max(ratios), "ratios": ratios, "reps": reps,
+            "baseline": "cv2.aruco.ArucoDetector(tracker.detector's dictionary, "
+                        "DetectorParameters, RefineParameters).detectMarkers"}
 
 
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=12)
+    ap.add_argument("--reps", type=int, default=7)
+    args = ap.parse_args()
     cv2.setNumThreads(1)
-    rows = {f"{w}x{h}": bench(w, h) for w, h in ((640, 480), (1280, 720))}
-    print(f"{'resolution':>10}  {'raw detectMarkers':>18}  {'tracker':>10}  {'ratio':>6}  "
-          f"{'tracker fps':>11}")
-    for name, r in rows.items():
-        print(f"{name:>10}  {r['raw_ms']:15.2f} ms  {r['tracker_ms']:7.2f} ms  {r['ratio']:6.2f}  "
-              f"{r['tracker_fps']:11.0f}")
+    results: dict[str, dict[str, object]] = {}
+    for w, h in ((1280, 720), (640, 480)):
+        scene = reference_scene(w, h)
+        frames = render(scene, args.frames)
+        res = {name: accuracy(scene, frames, **opts) for name, opts in METHODS.items()}
+        results[f"{w}x{h}"] = {"accuracy": res, "time": timing(scene, frames, args.reps)}
+
+    print(f"{'resolution':>10}  {'refinement':<28} {'pos mean':>9} {'pos max':>8} "
+          f"{'head mean':>9} {'head max':>8} {'found':>6} {'swaps':>5}")
+    for res_name, r in results.items():
+        acc = r["accuracy"]
+        assert isinstance(acc, dict)
+        for name, a in acc.items():
+            print(f"{res_name:>10}  {name:<28} {a['pos_mean_mm']:6.3f} mm {a['pos_max_mm']:5.2f} mm"
+                  f" {a['head_mean_deg']:7.3f} ° {a['head_max_deg']:6.2f} ° "
+                  f"{100 * a['found']:5.1f}% {a['id_swaps']:5d}")
+    print(f"\n{'resolution':>10}  {'raw detectMarkers':>18}  {'tracker':>10}  "
+          f"{'ratio (median, min-max over reps)':>34}")
+    for res_name, r in results.items():
+        t = r["time"]
+        assert isinstance(t, dict)
+        print(f"{res_name:>10}  {t['raw_ms_median']:15.2f} ms  {t['tracker_ms_median']:7.2f} ms"
+              f"  {t['ratio_median']:8.3f} ({t['ratio_min']:.3f}-{t['ratio_max']:.3f}, "
+              f"{t['reps']} reps)")
     out = Path(__file__).resolve().parent / "results" / "bench_tracker.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"benchmark": "bench_tracker", "robots": 8, "frames": FRAMES,
-                               "threads": 1, "opencv": cv2.__version__,
-                               "machine": platform.machine(), "results": rows}, indent=2))
+    out.write_text(json.dumps({"benchmark": "bench_tracker", "renderer": "vision.raycast",
+                               "robots": 8, "frames": args.frames, "threads": 1,
+                               "opencv": cv2.__version__, "machine": platform.machine(),
+                               "results": results}, indent=2))
     print(f"wrote {out}")
 
 

@@ -24,10 +24,13 @@ camera: camera.example.yaml   # intrinsics (ROS camera_info); `hil calibrate int
 # table_frame: table.yaml     # fixed camera: `hil calibrate arena IMAGE --arena ...` writes it;
 #                             # without it the frame is solved from the corner markers each frame
 tracker:
-  stale_after_s: 0.3    # no detection for this long: pose marked stale and held
+  stale_after_s: 0.15   # not measured for longer: pose marked stale (one missed frame at 10 Hz
+                        # is a prediction, two are stale); every pose also says measured, age_s
+  coast_s: 0.3          # a missed robot is predicted on its velocity this long, then held
   alpha: 0.9            # alpha-beta filter gains (4 - 2 alpha - beta > 0)
   beta: 0.5
   gate_m: 0.15          # a detection jumping further from the prediction is rejected
   max_size_error: 0.25  # reject markers whose side differs from size_m by more (false ids)
   min_corner_markers: 3 # corner markers needed to (re)solve the table frame
-  subpix_window: 1.0    # sub-pixel refinement window, in marker modules
+  corner_refinement: edge  # edge: each side of the black square fitted as a line (unbiased);
+                        # subpix: OpenCV's cornerSubPix, window subpix_window modules (max 5 px)

@@ -89,23 +89,42 @@ def test_without_intrinsics_homography_only_is_off_by_the_height_parallax() -> N
     assert r["pos_mm"] > 5.0  # documented limitation: no height correction without intrinsics
 
 
-def test_filter_carries_missed_robot_then_marks_stale(hd: Scene) -> None:
-    tracker = Tracker(hd.arena, hd.model)  # stale_after_s 0.3
+def test_missed_robot_is_predicted_then_stale_then_held(hd: Scene) -> None:
+    tracker = Tracker(hd.arena, hd.model)  # stale_after_s 0.15, coast_s 0.3, frames at 10 Hz
     hidden = "r3"
-    stale_seen = []
+    poses = []
     for k in range(12):
         t = k * 0.1
         truth = hd.poses(t)
         shown = {n: p for n, p in truth.items() if not (n == hidden and 4 <= k < 10)}
         out = tracker.process(hd.camera.render_scene(hd.arena, shown), t)
         p = out.poses[hidden]
-        stale_seen.append(p.stale)
-        if 4 <= k <= 6:  # coasting on the velocity estimate within stale_after_s
-            assert not p.seen
+        poses.append(p)
+        if 4 <= k <= 6:  # coasting on the velocity estimate within coast_s
             assert math.hypot(p.x_m - truth[hidden]["x_m"], p.y_m - truth[hidden]["y_m"]) < 0.01
-    assert stale_seen[:7] == [False] * 7
-    assert all(stale_seen[7:10])
-    assert stale_seen[10:] == [False, False]
+    measured = [p.measured for p in poses]
+    assert measured == [True] * 4 + [False] * 6 + [True] * 2
+    assert [round(p.age_s, 3) for p in poses[3:11]] == [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.0]
+    # one missed frame is a prediction (not stale); from two on the pose is stale
+    assert [p.stale for p in poses] == [False] * 5 + [True] * 5 + [False] * 2
+    # past coast_s the pose is held where the prediction stopped
+    assert (poses[7].x_m, poses[7].y_m) == (poses[9].x_m, poses[9].y_m)
+    assert poses[6].x_m != poses[5].x_m
+    r = poses[5].reading()
+    assert r["stale"] == 1.0 and r["measured"] == 0.0 and r["age_s"] == pytest.approx(0.2)
+    assert poses[11].reading()["measured"] == 1.0 and poses[11].reading()["age_s"] == 0.0
+
+
+def test_stale_after_is_a_setting(hd: Scene) -> None:
+    opts = dataclasses.replace(hd.arena.tracker, stale_after_s=0.25)
+    tracker = Tracker(dataclasses.replace(hd.arena, tracker=opts), hd.model)
+    stale = []
+    for k in range(6):
+        truth = hd.poses(0.1 * k)
+        shown = {n: p for n, p in truth.items() if not (n == "r0" and k >= 2)}
+        stale.append(tracker.process(hd.camera.render_scene(hd.arena, shown), 0.1 * k)
+                     .poses["r0"].stale)
+    assert stale == [False, False, False, False, True, True]
 
 
 def test_duplicate_and_unknown_ids_are_rejected(hd: Scene) -> None:

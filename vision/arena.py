@@ -10,7 +10,7 @@ Table frame: x, y on the table surface [m], z up. Layout (see experiments/arena.
     robots: {F1: 10, F2: 11, L: 13}      # or F1: {id: 10, height_m: 0.06, size_m: 0.04}
     camera: camera.yaml                  # optional, relative to this file
     table_frame: table.yaml              # optional, written by `hil calibrate arena`
-    tracker: {stale_after_s: 0.3, alpha: 0.9, beta: 0.5}
+    tracker: {stale_after_s: 0.15, coast_s: 0.3, alpha: 0.9, beta: 0.5}
 
 Corner markers lie flat on the table (z = 0) with their top edge (corners 0→1) toward +y.
 A robot's marker sits centred on the robot at ``height_m`` with its top edge toward the robot's
@@ -39,15 +39,25 @@ class RobotMarker:
 
 @dataclass(frozen=True)
 class TrackerOptions:
-    """Filter and gating settings (see ``vision.tracker``)."""
+    """Filter, gating and detection settings (see ``vision.tracker``).
 
-    stale_after_s: float = 0.3
+    ``stale_after_s``: a pose not measured for longer is marked stale [s] (a little over one
+    frame period at 10 Hz: one missed frame is a prediction, two are stale); ``coast_s``: how
+    long a missed robot is predicted on its velocity before its pose is held and the next
+    detection restarts the filter [s]; ``corner_refinement``: ``edge`` (fit each side of the
+    black square, ``vision.corner_refine``), ``subpix`` (OpenCV's, ``subpix_window`` modules) or
+    ``none``.
+    """
+
+    stale_after_s: float = 0.15
+    coast_s: float = 0.3
     alpha: float = 0.9
     beta: float = 0.5
     gate_m: float = 0.15
     max_size_error: float = 0.25
     min_corner_markers: int = 3
-    subpix_window: float = 1.0
+    corner_refinement: str = "edge"
+    subpix_window: float = 0.3
 
 
 @dataclass
@@ -164,12 +174,16 @@ def arena_from_node(root: Node, base_dir: Path) -> Arena:
     tracker = TrackerOptions()
     tnode = root.get("tracker")
     if tnode is not None:
-        tnode.check_keys({"stale_after_s", "alpha", "beta", "gate_m", "max_size_error",
-                          "min_corner_markers", "subpix_window"})
-        vals: dict[str, float | int] = {}
-        for key in ("stale_after_s", "gate_m", "subpix_window"):
+        tnode.check_keys({"stale_after_s", "coast_s", "alpha", "beta", "gate_m",
+                          "max_size_error", "min_corner_markers", "corner_refinement",
+                          "subpix_window"})
+        vals: dict[str, float | int | str] = {}
+        for key in ("stale_after_s", "coast_s", "gate_m", "subpix_window"):
             if key in tnode:
                 vals[key] = tnode[key].as_float(positive=True)
+        if "corner_refinement" in tnode:
+            vals["corner_refinement"] = tnode["corner_refinement"].as_str(
+                ("edge", "subpix", "none"))
         if "alpha" in tnode:
             vals["alpha"] = tnode["alpha"].as_float(min=0.01, max=1.0)
         if "beta" in tnode:

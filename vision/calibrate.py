@@ -20,7 +20,7 @@ from hil.errors import HilError
 from vision.arena import Arena
 from vision.camera_model import CameraModel
 from vision.table_frame import TableFrame, solve_table_frame
-from vision.tracker import make_detector
+from vision.tracker import MarkerDetector
 
 GRID = 3  # coverage regions per image side
 REGION_NAMES = [["top-left", "top", "top-right"], ["left", "centre", "right"],
@@ -238,10 +238,11 @@ class ArenaCalibration:
 def calibrate_arena(image: np.ndarray, arena: Arena,
                     camera: CameraModel | None) -> ArenaCalibration:
     """Solve the table frame from the arena's corner markers seen in one image."""
-    det = make_detector(arena.dictionary_id(), arena.tracker.subpix_window)
-    gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-    corners, ids, _ = det.detectMarkers(gray)
-    ids_arr = np.asarray(ids if ids is not None else [], dtype=int).reshape(-1)
+    if camera is not None and (image.shape[1], image.shape[0]) != camera.size:
+        camera = camera.scaled(image.shape[1], image.shape[0])
+    det = MarkerDetector(arena.dictionary_id(), arena.tracker.corner_refinement,
+                         arena.tracker.subpix_window, camera)
+    corners, ids_arr = det.detect(image)
     obs: dict[int, np.ndarray] = {}
     dup: set[int] = set()
     for c, i in zip(corners, ids_arr, strict=True):
@@ -252,8 +253,6 @@ def calibrate_arena(image: np.ndarray, arena: Arena,
     for i in dup:
         del obs[i]
     missing = [i for i in arena.corners if i not in obs]
-    if camera is not None and (image.shape[1], image.shape[0]) != camera.size:
-        camera = camera.scaled(image.shape[1], image.shape[0])
     if not obs:
         raise HilError(f"found none of the corner markers {sorted(arena.corners)} "
                        f"({arena.dictionary}); check the dictionary and the lighting")

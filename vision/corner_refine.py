@@ -14,8 +14,8 @@ outer edge of the black border:
    the profiles' ends; each profile's edge is where it crosses the mid level, nearest the side's
    current estimate (linear interpolation); profiles without a clear crossing are dropped;
 3. the edge points are undistorted (with a camera model) and a line is fitted to each side
-   (total least squares, one pass of outlier rejection); adjacent lines intersect in the
-   corners, which are distorted back to image pixels.
+   (total least squares, then again without the points more than 0.5 px off it); adjacent
+   lines intersect in the corners, which are distorted back to image pixels.
 
 Two passes: the first from the detector's corners, the second from the first's lines.
 A marker whose side has too few edge points keeps its detector corners.
@@ -27,123 +27,114 @@ import cv2
 import numpy as np
 
 from vision.camera_model import CameraModel
+from vision.table_frame import UNDISTORT_CRITERIA
 
-_ALONG = np.linspace(0.2, 0.8, 13)  # positions along each side (fraction of its length)
-_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-6)
-
-
-def _profiles(gray: np.ndarray, corners: np.ndarray, modules: int, reach: float,
-              steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Samples across each side: (values M×4×A×S, base points M×4×A×2, inward normals M×4×2,
-    offsets M×4×S [px, along the inward normal])."""
-    a = corners
-    b = np.roll(corners, -1, axis=1)
-    side = b - a  # M×4×2
-    length = np.linalg.norm(side, axis=2, keepdims=True)
-    t = side / np.maximum(length, 1e-9)
-    # corners run clockwise in the image (y down): the inside is to the right of a→b
-    n_in = np.stack([-t[..., 1], t[..., 0]], axis=-1)
-    module_px = length[..., 0] / modules  # M×4
-    u = np.linspace(-1.0, 1.0, steps)
-    off = (reach * module_px)[..., None] * u  # M×4×S
-    base = a[:, :, None, :] + _ALONG[None, None, :, None] * side[:, :, None, :]  # M×4×A×2
-    pts = base[:, :, :, None, :] + off[:, :, None, :, None] * n_in[:, :, None, None, :]
-    flat = pts.reshape(1, -1, 2).astype(np.float32)
-    vals = cv2.remap(gray, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE)
-    return vals.reshape(pts.shape[:-1]).astype(np.float64), base, n_in, off
+_ALONG = np.linspace(0.2, 0.8, 11)  # positions along each side (fraction of its length)
+REACH_MODULES = 0.5  # profiles reach this far to either side of an edge [modules]
+COARSE_PASS_BELOW_PX = 5.0  # a coarse pass first for markers with smaller modules [px]
 
 
 def _edge_points(gray: np.ndarray, corners: np.ndarray, modules: int, reach: float,
-                 steps: int = 17, min_contrast: float = 12.0) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-pixel edge points (M×4×A×2) and their validity (M×4×A)."""
-    vals, base, n_in, off = _profiles(gray, corners, modules, reach, steps)
-    k = max(1, steps // 6)
-    light = np.median(vals[..., :k], axis=(2, 3))  # outside: quiet zone, M×4
-    dark = np.median(vals[..., -k:], axis=(2, 3))  # inside: black border
-    mid = 0.5 * (light + dark)[..., None, None]
-    above = vals >= mid  # light side
-    # a crossing between sample j and j+1: light → dark going inward
-    cross = above[..., :-1] & ~above[..., 1:]
-    idx = np.arange(steps - 1)
-    centre = (steps - 2) / 2
-    # nearest crossing to the profile's centre
-    dist = np.where(cross, np.abs(idx - centre), np.inf)
-    j = np.argmin(dist, axis=-1)
-    ok = np.isfinite(np.take_along_axis(dist, j[..., None], axis=-1)[..., 0])
-    ok &= ((light - dark) >= min_contrast)[..., None]
-    v0 = np.take_along_axis(vals, j[..., None], axis=-1)[..., 0]
-    v1 = np.take_along_axis(vals, (j + 1)[..., None], axis=-1)[..., 0]
-    frac = np.clip((v0 - mid[..., 0]) / np.where(v0 - v1 == 0, 1.0, v0 - v1), 0.0, 1.0)
-    step = off[..., 1] - off[..., 0]  # M×4
-    o = off[..., :1] + (j + frac) * step[..., None]  # M×4×A
-    pts = base + o[..., None] * n_in[:, :, None, :]
-    return pts, ok
+                 steps: int = 13, min_contrast: float = 12.0) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel edge points (M×4×A×2, image pixels) and their validity (M×4×A)."""
+    side = corners[:, [1, 2, 3, 0]] - corners  # side i: corner i → i+1, M×4×2
+    length = np.sqrt((side * side).sum(axis=2))
+    # corners run clockwise in the image (y down): the inside is to the right of a→b
+    n_in = np.stack([-side[..., 1], side[..., 0]], axis=-1) / np.maximum(length, 1e-9)[..., None]
+    half = reach * length / modules  # profile half-length [px], M×4
+    off = half[..., None] * np.linspace(-1.0, 1.0, steps)  # M×4×S, along the inward normal
+    base = corners[:, :, None, :] + _ALONG[:, None] * side[:, :, None, :]  # M×4×A×2
+    mx = (base[..., 0, None] + off[:, :, None, :] * n_in[:, :, None, None, 0]).astype(np.float32)
+    my = (base[..., 1, None] + off[:, :, None, :] * n_in[:, :, None, None, 1]).astype(np.float32)
+    vals = cv2.remap(gray, mx.reshape(1, -1), my.reshape(1, -1), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).reshape(mx.shape).astype(np.float32)
+    # vals: M×4×A×S (uint8 from the image: widened before any sum)
+    light = vals[..., :2].mean(axis=(2, 3))  # outside: quiet zone, M×4
+    dark = vals[..., -2:].mean(axis=(2, 3))  # inside: black border
+    contrast = light - dark
+    # a step from light to dark at e has integral (e − off₀)·contrast over the profile (above the
+    # dark level), whatever the (blur) shape of the transition: trapezoid rule over the samples
+    area = vals.sum(axis=-1) - 0.5 * (vals[..., 0] + vals[..., -1]) - (steps - 1) * dark[..., None]
+    step = 2 * half / (steps - 1)
+    o = -half[..., None] + (step / np.where(contrast > 0, contrast, 1.0))[..., None] * area
+    ok = (contrast >= min_contrast)[..., None] & (np.abs(o) < half[..., None])
+    return base + o[..., None] * n_in[:, :, None, :], ok
 
 
 def _fit_lines(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Total-least-squares lines through weighted points: (centroid M×4×2, direction M×4×2)."""
-    sw = np.maximum(w.sum(axis=-1, keepdims=True), 1e-12)
-    c = (p * w[..., None]).sum(axis=-2) / sw
-    d = p - c[..., None, :]
-    sxx = (w * d[..., 0] ** 2).sum(-1)
-    syy = (w * d[..., 1] ** 2).sum(-1)
-    sxy = (w * d[..., 0] * d[..., 1]).sum(-1)
+    x, y = p[..., 0], p[..., 1]
+    sw = np.maximum(w.sum(axis=-1), 1e-12)
+    wx, wy = w * x, w * y
+    mx, my = wx.sum(axis=-1) / sw, wy.sum(axis=-1) / sw
+    sxx = (wx * x).sum(axis=-1) / sw - mx * mx
+    syy = (wy * y).sum(axis=-1) / sw - my * my
+    sxy = (wx * y).sum(axis=-1) / sw - mx * my
     ang = 0.5 * np.arctan2(2 * sxy, sxx - syy)
-    return c, np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    return np.stack([mx, my], axis=-1), np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+
+
+_PREV = [3, 0, 1, 2]
 
 
 def _intersect(c: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Corner i = side i−1 ∩ side i (side i runs from corner i to corner i+1)."""
-    c0, d0 = np.roll(c, 1, axis=1), np.roll(d, 1, axis=1)
-    # c0 + s d0 = c + r d
-    det = d0[..., 0] * (-d[..., 1]) - d0[..., 1] * (-d[..., 0])
+    c0, d0 = c[:, _PREV], d[:, _PREV]
+    # c0 + s d0 = c + r d  →  s = ((c − c0) × d) / (d0 × d)
+    det = d0[..., 0] * d[..., 1] - d0[..., 1] * d[..., 0]
     rhs = c - c0
-    s = (rhs[..., 0] * (-d[..., 1]) - rhs[..., 1] * (-d[..., 0])) / np.where(det == 0, 1e-12, det)
+    s = (rhs[..., 0] * d[..., 1] - rhs[..., 1] * d[..., 0]) / np.where(det == 0, 1e-12, det)
     return c0 + s[..., None] * d0
 
 
-def refine_corners(gray: np.ndarray, corners: list[np.ndarray], modules: int,
-                   camera: CameraModel | None = None, reach: float = 0.5,
-                   passes: int = 2) -> list[np.ndarray]:
-    """Refined 4×2 corners (image pixels) of each marker; ``modules``: cells per side, border
-    included (6 for 4×4 markers)."""
-    if not corners:
-        return []
-    cur = np.stack([np.asarray(c, dtype=np.float64).reshape(4, 2) for c in corners])
-    start = cur.copy()
-    good = np.ones(len(cur), dtype=bool)
-    for _ in range(passes):
-        pts, ok = _edge_points(gray, cur, modules, reach)
-        shape = pts.shape
-        if camera is not None:
-            flat = cv2.undistortPoints(pts.reshape(-1, 1, 2), camera.camera_matrix,
-                                       camera.dist_coeffs, None, None, None, _CRITERIA)
-            q = flat.reshape(shape) * camera.fx  # normalised, scaled to about pixels
-        else:
-            q = pts
-        w = ok.astype(np.float64)
-        c, d = _fit_lines(q, w)
-        # one pass of outlier rejection: points more than 0.5 px (or 3 robust sigma) off
+def _refine_pass(gray: np.ndarray, cur: np.ndarray, modules: int, camera: CameraModel | None,
+                 reach: float, final: bool) -> tuple[np.ndarray, np.ndarray]:
+    """One pass: new corners (M×4×2, image pixels) and whether each marker had enough points."""
+    pts, ok = _edge_points(gray, cur, modules, reach)
+    if camera is not None and final:
+        flat = cv2.undistortPoints(pts.reshape(-1, 1, 2), camera.camera_matrix,
+                                   camera.dist_coeffs, None, None, None, UNDISTORT_CRITERIA)
+        q = flat.reshape(pts.shape) * camera.fx  # normalised, scaled to about pixels
+    else:
+        q = pts  # a coarse pass only centres the profiles: image pixels are close enough
+    w = ok.astype(np.float64)
+    c, d = _fit_lines(q, w)
+    if final:
+        # one pass of outlier rejection: edge points more than 0.5 px off their side's line
         e = q - c[..., None, :]
         r = np.abs(d[..., None, 0] * e[..., 1] - d[..., None, 1] * e[..., 0])
-        med = np.median(np.where(ok, r, np.nan), axis=-1)
-        cut = np.maximum(0.5, 4.4 * np.nan_to_num(med, nan=0.5))
-        w = (ok & (r <= cut[..., None])).astype(np.float64)
+        w = (ok & (r <= 0.5)).astype(np.float64)
         c, d = _fit_lines(q, w)
-        enough = (w.sum(axis=-1) >= 5).all(axis=-1)
-        corner_q = _intersect(c, d)
-        if camera is not None:
-            n = corner_q.reshape(-1, 2) / camera.fx
-            obj = np.column_stack([n, np.ones(len(n))]).reshape(-1, 1, 3)
-            img, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), camera.camera_matrix,
-                                       camera.dist_coeffs)
-            new = img.reshape(cur.shape)
-        else:
-            new = corner_q
-        moved = np.linalg.norm(new - start, axis=-1).max(axis=-1)
-        side_px = np.linalg.norm(start - np.roll(start, -1, axis=1), axis=-1).mean(axis=-1)
-        # a refinement moving a corner by more than a module is not trusted
-        good &= enough & np.isfinite(new).all(axis=(1, 2)) & (moved < side_px / modules)
-        cur = np.where(good[:, None, None], new, start)
-    return [cur[i] for i in range(len(cur))]
+    enough = (w.sum(axis=-1) >= 5).all(axis=-1)
+    corner_q = _intersect(c, d)
+    if camera is not None and final:
+        n = corner_q.reshape(-1, 2) / camera.fx
+        obj = np.column_stack([n, np.ones(len(n))]).reshape(-1, 1, 3)
+        img, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), camera.camera_matrix,
+                                   camera.dist_coeffs)
+        return img.reshape(cur.shape), enough
+    return corner_q, enough
+
+
+def refine_corners(gray: np.ndarray, corners: np.ndarray | list[np.ndarray], modules: int,
+                   camera: CameraModel | None = None, reach: float = REACH_MODULES,
+                   coarse_below_px: float = COARSE_PASS_BELOW_PX) -> np.ndarray:
+    """Refined corners (M×4×2, image pixels) of markers ``corners`` (M×4×2 or a list of 4×2);
+    ``modules``: cells per side, border included (6 for 4×4 markers). Markers with modules
+    under ``coarse_below_px`` pixels get a coarse pass first (their detector corners can be off
+    by a third of the profile's reach)."""
+    start = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    if len(start) == 0:
+        return start
+    sides = start[:, [1, 2, 3, 0]] - start
+    side_px = np.sqrt((sides * sides).sum(axis=-1)).mean(axis=-1)
+    cur = start.copy()
+    small = side_px / modules < coarse_below_px
+    if small.any():
+        coarse, enough = _refine_pass(gray, start[small], modules, camera, reach, final=False)
+        cur[small] = np.where(enough[:, None, None], coarse, start[small])
+    new, enough = _refine_pass(gray, cur, modules, camera, reach, final=True)
+    moved2 = ((new - start) ** 2).sum(axis=-1).max(axis=-1)
+    # a refinement moving a corner by more than a module (or to NaN) is not trusted
+    good = enough & (moved2 < (side_px / modules) ** 2)
+    return np.where(good[:, None, None], new, start)

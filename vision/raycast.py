@@ -4,12 +4,14 @@
 bilinear, supersampled) and then remaps the ideal image through the lens model — the same
 pinhole + ``cv2.undistortPoints`` model the tracker inverts, so its idiosyncrasies (texture
 interpolation, remap smoothing) could hide or cancel a tracker bias. This renderer shares none of
-that code path: every output pixel is split into ``supersample``² jittered sample points, each
-sample's viewing ray comes from an iterated inverse of the distortion (converged to 1e-9 px), the ray is intersected with each marker's 3D plane, and the marker's
-bit pattern is evaluated exactly at the hit point (no texture, no interpolation); the samples are
-box-averaged (a pixel's true area coverage). Then a lighting gradient, Gaussian blur (the lens)
-and noise. Scene: corner markers flat on the table, each robot a dark disk under its raised
-marker (with a white quiet zone of one module), like ``vision.synthetic``'s.
+that code path: every output pixel is split into ``supersample``² jittered sample points; the
+viewing rays through the pixel's corners come from the inverse of the distortion iterated to
+convergence (1e-9 px) and the samples' rays are interpolated bilinearly between them (< 1e-6 px);
+each ray is intersected with each marker's 3D plane and the marker's bit pattern is evaluated
+exactly at the hit point (no texture, no interpolation); the samples are box-averaged (a
+pixel's true area coverage). Then a lighting gradient, Gaussian blur (the lens) and noise.
+Scene: corner markers flat on the table, each robot a dark disk under its raised marker (with a
+white quiet zone of one module), like ``vision.synthetic``'s.
 """
 
 from __future__ import annotations
@@ -90,15 +92,24 @@ class RaycastCamera:
         if x1 <= x0 or y1 <= y0:
             return
         ss = self.options.supersample
-        ys, xs = np.mgrid[y0:y1, x0:x1]
-        n_px = xs.size
+        bh, bw = y1 - y0, x1 - x0
+        # exact rays through the pixels' corners; samples in between interpolated bilinearly
+        # (the lens map is smooth: < 1e-6 px off over one pixel)
+        gy, gx = np.mgrid[y0:y1 + 1, x0:x1 + 1].astype(np.float64) - 0.5
+        g = self._rays(np.stack([gx.ravel(), gy.ravel()], axis=1)).reshape(bh + 1, bw + 1, 2)
         # jittered (stratified) samples: unbiased area coverage, no grid aliasing along edges
-        sub = (np.arange(ss) + 0.0) / ss - 0.5
+        sub = np.arange(ss) / ss
         su, sv = np.meshgrid(sub, sub)
+        n_px = bh * bw
         jitter = self._rng.uniform(0.0, 1.0 / ss, (n_px, ss * ss, 2))
-        pu = xs.reshape(-1, 1) + su.reshape(1, -1) + jitter[..., 0]
-        pv = ys.reshape(-1, 1) + sv.reshape(1, -1) + jitter[..., 1]
-        n = self._rays(np.stack([pu.ravel(), pv.ravel()], axis=1))
+        fu = (su.reshape(1, -1) + jitter[..., 0])[..., None]
+        fv = (sv.reshape(1, -1) + jitter[..., 1])[..., None]
+        g00 = g[:-1, :-1].reshape(n_px, 1, 2)
+        g01 = g[:-1, 1:].reshape(n_px, 1, 2)
+        g10 = g[1:, :-1].reshape(n_px, 1, 2)
+        g11 = g[1:, 1:].reshape(n_px, 1, 2)
+        n = ((1 - fv) * ((1 - fu) * g00 + fu * g01) + fv * ((1 - fu) * g10 + fu * g11)) \
+            .reshape(-1, 2)
         d = np.column_stack([n, np.ones(len(n))]) @ self.R  # ray directions, table frame
         c = -self.R.T @ self.tvec  # camera centre, table frame
         normal = np.cross(fwd, left)
@@ -107,8 +118,8 @@ class RaycastCamera:
         rel = hit - centre
         grey, alpha = shade(rel @ fwd, rel @ left)  # type: ignore[operator]
         alpha = np.where(s > 0, alpha, 0.0)
-        a = alpha.reshape(n_px, ss * ss).mean(axis=1).reshape(ys.shape)
-        t = (grey * alpha).reshape(n_px, ss * ss).mean(axis=1).reshape(ys.shape)
+        a = alpha.reshape(n_px, ss * ss).mean(axis=1).reshape(bh, bw)
+        t = (grey * alpha).reshape(n_px, ss * ss).mean(axis=1).reshape(bh, bw)
         roi = canvas[y0:y1, x0:x1]
         roi *= 1.0 - a
         roi += t
@@ -163,7 +174,7 @@ class RaycastCamera:
             self._marker(canvas, d, r.marker_id, p["x_m"], p["y_m"], r.height_m, r.size_m,
                          p["theta_rad"])
         v = (np.arange(m.height) + 0.5) / m.height - 0.5
-        img = canvas * (1.0 + o.gradient * v)[:, None] * 255.0
+        img: np.ndarray = canvas * (1.0 + o.gradient * v)[:, None] * 255.0
         if o.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), o.blur_sigma_px)
         if o.noise_sigma > 0:

@@ -10,6 +10,7 @@ because the camera's position is unknown, so no height correction is made; calib
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,11 @@ import yaml
 
 from hil.config import load_file
 from vision.camera_model import CameraModel
+
+#: undistortPoints with 10 fixed iterations (its default of 5 leaves ~1e-4 px with a webcam's
+#: mild distortion and more toward the corners of strong lenses; 10 leave ~1e-9 px here, and
+#: an EPS test would cost a re-projection per iteration)
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT, 10, 0.0)
 
 
 def marker_corners_3d(cx_m: float, cy_m: float, size_m: float, theta_rad: float = np.pi / 2,
@@ -66,15 +72,16 @@ class TableFrame:
         """The camera's optical centre in the table frame [m]."""
         return None if self._centre is None else self._centre.copy()
 
-    def image_to_table(self, pts_px: np.ndarray, z_m: float = 0.0) -> np.ndarray:
-        """Table (x, y) [m] of image points lying on the plane z = z_m."""
+    def image_to_table(self, pts_px: np.ndarray, z_m: float | np.ndarray = 0.0) -> np.ndarray:
+        """Table (x, y) [m] of image points lying on the plane z = z_m (a height per point, or
+        one for all)."""
         pts: np.ndarray = np.asarray(pts_px, dtype=np.float64).reshape(-1, 1, 2)
         if self.has_pose:
             assert self.camera is not None and self._R is not None and self._centre is not None
-            n = cv2.undistortPoints(pts, self.camera.camera_matrix,
-                                    self.camera.dist_coeffs).reshape(-1, 2)
+            n = cv2.undistortPoints(pts, self.camera.camera_matrix, self.camera.dist_coeffs,
+                                    None, None, None, UNDISTORT_CRITERIA).reshape(-1, 2)
             rays = np.column_stack([n, np.ones(len(n))]) @ self._R  # = (R.T @ d).T
-            s = (z_m - self._centre[2]) / rays[:, 2]
+            s = (np.asarray(z_m, dtype=np.float64) - self._centre[2]) / rays[:, 2]
             return (self._centre[None, :] + s[:, None] * rays)[:, :2]
         if self.camera is not None:
             pts = np.asarray(cv2.undistortPoints(pts, self.camera.camera_matrix,
@@ -142,8 +149,13 @@ def load_table_frame(path: str | Path, camera: CameraModel | None = None) -> Tab
 
 
 def solve_table_frame(corner_obs: Mapping[int, np.ndarray], positions: Mapping[int, tuple[float,
-                      float]], size_m: float, camera: CameraModel | None) -> TableFrame | None:
-    """Table frame from detected corner markers ``{id: 4×2 image corners}``; None if too few."""
+                      float]], size_m: float, camera: CameraModel | None,
+                      guess: TableFrame | None = None) -> TableFrame | None:
+    """Table frame from detected corner markers ``{id: 4×2 image corners}``; None if too few.
+
+    ``guess``: the previous frame's solution; refined from it (Levenberg-Marquardt only) when
+    given, and solved afresh if that leaves more than 1 px RMS (the camera moved).
+    """
     ids = [i for i in corner_obs if i in positions]
     if not ids:
         return None
@@ -158,13 +170,23 @@ def solve_table_frame(corner_obs: Mapping[int, np.ndarray], positions: Mapping[i
         rms = float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=1))))
         return TableFrame(H, None, rms_px=rms)
     K, d = camera.camera_matrix, camera.dist_coeffs
-    # IPPE: the planar-target solver (any ≥ 4 coplanar points), then LM refinement
-    ok, rvec, tvec = cv2.solvePnP(obj, img, K, d, flags=cv2.SOLVEPNP_IPPE)
-    if not ok:
-        return None
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, d, rvec, tvec)
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, d)
-    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+
+    def rms_of(rvec: np.ndarray, tvec: np.ndarray) -> float:
+        proj, _ = cv2.projectPoints(obj, rvec, tvec, K, d)
+        return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+
+    rms = math.inf
+    if guess is not None and guess.rvec is not None and guess.tvec is not None:
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, d, guess.rvec.reshape(3, 1).copy(),
+                                          guess.tvec.reshape(3, 1).copy())
+        rms = rms_of(rvec, tvec)
+    if rms > 1.0:
+        # IPPE: the planar-target solver (any ≥ 4 coplanar points), then LM refinement
+        ok, rvec, tvec = cv2.solvePnP(obj, img, K, d, flags=cv2.SOLVEPNP_IPPE)
+        if not ok:
+            return None
+        rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, d, rvec, tvec)
+        rms = rms_of(rvec, tvec)
     R, _ = cv2.Rodrigues(rvec)
     H = K @ np.column_stack([R[:, 0], R[:, 1], tvec.reshape(3)])
     H = H / H[2, 2]

@@ -1,12 +1,18 @@
 """ArUco marker tracker: image → each robot's pose (x, y [m], heading [rad]) in the table frame.
 
-Per frame: ``ArucoDetector`` with sub-pixel corner refinement → keep whitelisted ids (arena's
-corner and robot markers) → reject duplicated ids (keep the one nearest the robot's prediction,
-else drop all) → corner markers update the table frame (unless a stored one is given) → each
-robot marker's corners are undistorted and their rays intersected with the plane z = h of the
-marker (see ``vision.table_frame``) → markers whose side differs from the configured size by more
-than ``max_size_error`` are rejected → an alpha-beta filter per robot carries the pose through
-missed detections and marks it stale ``stale_after_s`` after the last detection (then holds it).
+Per frame: ``ArucoDetector`` → corners refined (``corner_refinement``, default ``edge``: each
+side of the black square fitted as a line, see ``vision.corner_refine``) → keep whitelisted ids
+(arena's corner and robot markers) → reject duplicated ids (keep the one nearest the robot's
+prediction, else drop all) → corner markers update the table frame (unless a stored one is
+given) → each robot marker's corners are undistorted and their rays intersected with the plane
+z = h of the marker (see ``vision.table_frame``) → markers whose side differs from the configured
+size by more than ``max_size_error`` are rejected → an alpha-beta filter per robot.
+
+A robot missed in a frame is predicted (coasted on the filter's velocity) for up to ``coast_s``
+after its last measurement, then held. Every pose says whether it was ``measured`` in this frame
+and its ``age_s`` (time since its last measurement); it is marked ``stale`` once the age exceeds
+``stale_after_s`` (default 0.15 s: one missed frame at 10 Hz is not stale, two are), so a
+coasted pose is never passed off as a measurement for longer than that.
 
 Heading: the direction from the marker's centre to the midpoint of its top edge (corners 0→1),
 estimated from all four edges: (up + left-rotated right vector)/2 — same convention, less noise.
@@ -23,6 +29,7 @@ import numpy as np
 
 from vision.arena import Arena, TrackerOptions
 from vision.camera_model import CameraModel
+from vision.corner_refine import refine_corners
 from vision.table_frame import TableFrame, solve_table_frame
 
 log = logging.getLogger(__name__)
@@ -30,7 +37,11 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrackedPose:
-    """A robot's filtered pose in the table frame; ``seen``: measured in this frame."""
+    """A robot's filtered pose in the table frame.
+
+    ``seen``: measured in this frame (else predicted or held); ``age_s``: time since its last
+    measurement [s] (0 when seen); ``stale``: ``age_s`` beyond the tracker's ``stale_after_s``.
+    """
 
     x_m: float
     y_m: float
@@ -39,9 +50,15 @@ class TrackedPose:
     seen: bool
     age_s: float
 
+    @property
+    def measured(self) -> bool:
+        return self.seen
+
     def reading(self) -> dict[str, float]:
+        """The loop's reading: pose, ``stale`` and ``measured`` as 0/1, ``age_s``."""
         return {"x_m": self.x_m, "y_m": self.y_m, "theta_rad": self.theta_rad,
-                "stale": 1.0 if self.stale else 0.0}
+                "stale": 1.0 if self.stale else 0.0, "measured": 1.0 if self.seen else 0.0,
+                "age_s": self.age_s}
 
 
 @dataclass
@@ -56,14 +73,26 @@ class TrackOutput:
     table_frame_ok: bool = False
 
 
-def make_detector(dictionary: int, subpix_window: float = 1.0) -> cv2.aruco.ArucoDetector:
-    """ArucoDetector with sub-pixel corner refinement (window relative to the module size)."""
+CORNER_REFINEMENTS = ("edge", "subpix", "none")
+#: corner markers that moved less than this since the table frame was solved keep it [px]
+SAME_VIEW_PX = 0.1
+
+
+def make_detector(dictionary: int, refinement: str = "edge",
+                  subpix_window: float = 0.3) -> cv2.aruco.ArucoDetector:
+    """The ArucoDetector the tracker runs (``edge``: no refinement inside OpenCV, the edges are
+    fitted afterwards; ``subpix``: OpenCV's, window ``subpix_window`` modules, at most 5 px)."""
     params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    params.relativeCornerRefinmentWinSize = float(subpix_window)
-    params.cornerRefinementWinSize = 5
-    params.cornerRefinementMaxIterations = 30
-    params.cornerRefinementMinAccuracy = 0.01
+    if refinement == "subpix":
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.relativeCornerRefinmentWinSize = float(subpix_window)
+        params.cornerRefinementWinSize = 5
+        params.cornerRefinementMaxIterations = 30
+        params.cornerRefinementMinAccuracy = 0.01
+    elif refinement in ("edge", "none"):
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+    else:
+        raise ValueError(f"corner refinement '{refinement}' is not one of {CORNER_REFINEMENTS}")
     # bit sampling: 10 px per module and a 30 % ignored margin per cell decode small (3-4 px per
     # module) markers far more reliably than the defaults (4, 0.13): 93 % -> 99 % of 5 cm markers
     # found at 640x480 over 1 m, for ~no time (whitelist and size checks guard false ids)
@@ -71,6 +100,33 @@ def make_detector(dictionary: int, subpix_window: float = 1.0) -> cv2.aruco.Aruc
     params.perspectiveRemoveIgnoredMarginPerCell = 0.3
     return cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(dictionary), params,
                                    cv2.aruco.RefineParameters())
+
+
+class MarkerDetector:
+    """Detection and corner refinement: ``detect(image) -> ([4×2 corners px], ids)``.
+
+    ``detector`` is the ``cv2.aruco.ArucoDetector`` used (for a like-for-like baseline)."""
+
+    def __init__(self, dictionary: int, refinement: str = "edge", subpix_window: float = 0.3,
+                 camera: CameraModel | None = None) -> None:
+        self.refinement = refinement
+        self.detector = make_detector(dictionary, refinement, subpix_window)
+        self.modules = int(cv2.aruco.getPredefinedDictionary(dictionary).markerSize) + 2
+        self.camera = camera
+
+    def detect(self, image: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        corners, ids, _ = self.detector.detectMarkers(gray)
+        ids_arr = np.asarray(ids if ids is not None else [], dtype=int).reshape(-1)
+        if not len(corners):
+            return [], ids_arr
+        found = np.concatenate(corners).astype(np.float64).reshape(-1, 4, 2)
+        if self.refinement == "edge":
+            camera = self.camera
+            if camera is not None and camera.size != (gray.shape[1], gray.shape[0]):
+                camera = None  # intrinsics of another resolution: fit in image pixels
+            found = refine_corners(gray, found, self.modules, camera)
+        return list(found), ids_arr
 
 
 class AlphaBeta:
@@ -117,7 +173,9 @@ class Tracker:
         self.arena = arena
         self.camera = camera
         self.options = options or arena.tracker
-        self.detector = make_detector(arena.dictionary_id(), self.options.subpix_window)
+        self.markers = MarkerDetector(arena.dictionary_id(), self.options.corner_refinement,
+                                      self.options.subpix_window, camera)
+        self.detector = self.markers.detector
         self.fixed_frame = table_frame is not None
         self.table_frame = table_frame
         self._robots = arena.robot_by_id()
@@ -125,20 +183,18 @@ class Tracker:
         self._filters = {r.name: AlphaBeta(self.options.alpha, self.options.beta)
                          for r in arena.robots.values()}
         self._warned_no_height = False
+        self._frame_obs: dict[int, np.ndarray] = {}
         self.stats = {"frames": 0, "duplicates": 0, "not_whitelisted": 0, "bad_size": 0,
                       "gated": 0}
 
     def detect(self, image: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-        gray = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
-        corners, ids, _ = self.detector.detectMarkers(gray)
-        ids_arr = np.asarray(ids if ids is not None else [], dtype=int).reshape(-1)
-        return [np.asarray(c, dtype=np.float64).reshape(4, 2) for c in corners], ids_arr
+        return self.markers.detect(image)
 
     def _prediction(self, name: str, t_s: float) -> np.ndarray | None:
         f = self._filters[name]
         if f.x is None:
             return None
-        return f.predict(t_s, coast=t_s - f.t_meas_s <= self.options.stale_after_s)
+        return f.predict(t_s, coast=t_s - f.t_meas_s <= self.options.coast_s)
 
     def process(self, image: np.ndarray, t_s: float) -> TrackOutput:
         """Track one frame taken at ``t_s``."""
@@ -167,46 +223,59 @@ class Tracker:
 
         if not self.fixed_frame:
             obs = {i: c for i, c in chosen.items() if i in self.arena.corners}
-            if len(obs) >= min(self.options.min_corner_markers, len(self.arena.corners)):
+            if len(obs) >= min(self.options.min_corner_markers, len(self.arena.corners)) \
+                    and not self._same_view(obs):
                 frame = solve_table_frame(obs, self.arena.corners, self.arena.corner_size_m,
-                                          self.camera)
+                                          self.camera, self.table_frame)
                 if frame is not None:
                     self.table_frame = frame
+                    self._frame_obs = obs
         out.table_frame_ok = self.table_frame is not None
 
         if self.table_frame is not None:
-            for mid, c in chosen.items():
-                robot = self._robots.get(mid)
-                if robot is None:
-                    continue
-                meas = self._measure(c, robot.height_m, robot.size_m)
+            mine = [(mid, c, self._robots[mid]) for mid, c in chosen.items()
+                    if mid in self._robots]
+            measured = self._measure_many([c for _, c, _ in mine],
+                                          [r.height_m for _, _, r in mine],
+                                          [r.size_m for _, _, r in mine])
+            for (mid, _, robot), meas in zip(mine, measured, strict=True):
                 if meas is None:
                     self.stats["bad_size"] += 1
                     out.rejected.append((mid, "marker size"))
                     continue
                 pred = self._prediction(robot.name, t_s)
-                stale = t_s - self._filters[robot.name].t_meas_s > self.options.stale_after_s + 1e-9
-                if pred is not None and not stale and \
+                lost = t_s - self._filters[robot.name].t_meas_s > self.options.coast_s + 1e-9
+                if pred is not None and not lost and \
                         math.hypot(meas[0] - pred[0], meas[1] - pred[1]) > self.options.gate_m:
                     self.stats["gated"] += 1
                     out.rejected.append((mid, "jump beyond gate"))
                     continue
                 out.measured[robot.name] = meas
-                self._filters[robot.name].update(t_s, np.array(meas), reset=stale)
+                self._filters[robot.name].update(t_s, np.array(meas), reset=lost)
 
+        o = self.options
         for name, f in self._filters.items():
             if f.x is None:
                 continue  # never seen: left out
-            age = t_s - f.t_meas_s
-            stale = age > self.options.stale_after_s + 1e-9
-            p = f.predict(t_s, coast=not stale) if name not in out.measured else f.x
-            if stale:
-                # hold the last coasted pose, do not drift further
-                p = f.predict(f.t_meas_s + self.options.stale_after_s, coast=True)
+            if name in out.measured:
+                p, age = f.x, 0.0
+            else:
+                age = t_s - f.t_meas_s
+                # coasted on the velocity up to coast_s after the last measurement, then held
+                p = f.predict(min(t_s, f.t_meas_s + o.coast_s), coast=True)
             out.poses[name] = TrackedPose(float(p[0]), float(p[1]),
-                                          float(math.remainder(p[2], math.tau)), stale,
-                                          name in out.measured, float(age))
+                                          float(math.remainder(p[2], math.tau)),
+                                          age > o.stale_after_s + 1e-9, name in out.measured,
+                                          float(age))
         return out
+
+    def _same_view(self, obs: dict[int, np.ndarray]) -> bool:
+        """The corner markers the frame was last solved from, each within ``SAME_VIEW_PX``:
+        re-solving would give the same frame within the noise."""
+        last = self._frame_obs
+        if self.table_frame is None or obs.keys() != last.keys():
+            return False
+        return all(float(np.abs(c - last[i]).max()) < SAME_VIEW_PX for i, c in obs.items())
 
     def _resolve_duplicate(self, mid: int, found: list[np.ndarray], t_s: float) \
             -> np.ndarray | None:
@@ -229,18 +298,29 @@ class Tracker:
     def _measure(self, corners_px: np.ndarray, height_m: float, size_m: float) \
             -> tuple[float, float, float] | None:
         """(x, y, heading) of a marker at ``height_m``; None if its size is implausible."""
+        return self._measure_many([corners_px], [height_m], [size_m])[0]
+
+    def _measure_many(self, corners_px: list[np.ndarray], heights_m: list[float],
+                      sizes_m: list[float]) -> list[tuple[float, float, float] | None]:
+        """``_measure`` of several markers in one pass."""
+        if not corners_px:
+            return []
         frame = self.table_frame
         assert frame is not None
-        if not frame.has_pose and height_m > 0 and not self._warned_no_height:
+        if not frame.has_pose and max(heights_m) > 0 and not self._warned_no_height:
             log.warning("no camera intrinsics: marker height %.3f m is not corrected "
-                        "(positions read too far from the camera's nadir)", height_m)
+                        "(positions read too far from the camera's nadir)", max(heights_m))
             self._warned_no_height = True
-        p = frame.image_to_table(corners_px, height_m)
-        sides = np.linalg.norm(p - np.roll(p, -1, axis=0), axis=1)
-        if np.any(np.abs(sides / size_m - 1.0) > self.options.max_size_error):
-            return None
-        centre = p.mean(axis=0)
-        up = 0.5 * ((p[0] - p[3]) + (p[1] - p[2]))
-        right = 0.5 * ((p[1] - p[0]) + (p[2] - p[3]))
-        v = up + np.array([-right[1], right[0]])  # right rotated +90° is up
-        return float(centre[0]), float(centre[1]), float(math.atan2(v[1], v[0]))
+        n = len(corners_px)
+        z = np.repeat(np.asarray(heights_m, dtype=np.float64), 4)
+        p = frame.image_to_table(np.concatenate(corners_px), z).reshape(n, 4, 2)
+        sides = np.linalg.norm(p - p[:, [1, 2, 3, 0]], axis=2)
+        bad = np.any(np.abs(sides / np.asarray(sizes_m)[:, None] - 1.0)
+                     > self.options.max_size_error, axis=1)
+        centre = p.mean(axis=1)
+        up = 0.5 * ((p[:, 0] - p[:, 3]) + (p[:, 1] - p[:, 2]))
+        right = 0.5 * ((p[:, 1] - p[:, 0]) + (p[:, 2] - p[:, 3]))
+        v = up + np.column_stack([-right[:, 1], right[:, 0]])  # right rotated +90° is up
+        heading = np.arctan2(v[:, 1], v[:, 0])
+        return [None if bad[k] else (float(centre[k, 0]), float(centre[k, 1]),
+                                     float(heading[k])) for k in range(n)]

@@ -1,0 +1,88 @@
+"""Tracker accuracy on frames of the independent ray-cast renderer (tilted camera, raised markers).
+
+``vision.raycast`` shares no rendering code with ``vision.synthetic`` (per-pixel rays through the
+lens model, exact marker bits, jittered supersampling): a bias of the tracker cannot hide in the
+renderer's own approximations. Targets (issue 11): mean ≤ 0.3 mm and ≤ 0.2° at 1280×720,
+≤ 0.6 mm and ≤ 0.5° at 640×480, every marker found, no id swaps. Timing is in
+benchmarks/bench_tracker.py, not here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vision.raycast import RaycastCamera, RaycastOptions
+from vision.scenes import reference_scene
+from vision.table_frame import marker_corners_3d
+from vision.tracker import MarkerDetector, Tracker
+
+TARGETS = {(1280, 720): (0.3, 0.2), (640, 480): (0.6, 0.5)}
+
+
+@pytest.mark.parametrize(("width", "height"), list(TARGETS))
+def test_accuracy_on_independent_renders(width: int, height: int) -> None:
+    scene = reference_scene(width, height)
+    cam = RaycastCamera(scene.model, scene.camera.rvec, scene.camera.tvec,
+                        RaycastOptions(supersample=4, seed=3))
+    tracker = Tracker(scene.arena, scene.model)
+    pos, head, found, total, swaps = [], [], 0, 0, 0
+    for k in range(3):
+        t = 0.37 * k
+        truth = scene.poses(t)
+        out = tracker.process(cam.render(scene.arena, truth), t)
+        for name, p in truth.items():
+            total += 1
+            m = out.measured.get(name)
+            if m is None:
+                continue
+            found += 1
+            nearest = min(truth, key=lambda n: math.hypot(truth[n]["x_m"] - m[0],
+                                                          truth[n]["y_m"] - m[1]))
+            swaps += nearest != name
+            pos.append(math.hypot(m[0] - p["x_m"], m[1] - p["y_m"]))
+            head.append(abs(math.remainder(m[2] - p["theta_rad"], math.tau)))
+    pos_mm, head_deg = 1e3 * float(np.mean(pos)), math.degrees(float(np.mean(head)))
+    print(f"\n{width}x{height} ray-cast: {pos_mm:.3f} mm, {head_deg:.3f} deg mean, "
+          f"found {found}/{total}")
+    max_mm, max_deg = TARGETS[(width, height)]
+    assert found == total
+    assert swaps == 0
+    assert pos_mm <= max_mm
+    assert head_deg <= max_deg
+
+
+def test_edge_refinement_lands_on_the_true_corners() -> None:
+    """Corners within a tenth of a pixel of the projected truth on average, with no bias
+    outward (corners outside the black square) or inward."""
+    scene = reference_scene(1280, 720)
+    cam = RaycastCamera(scene.model, scene.camera.rvec, scene.camera.tvec,
+                        RaycastOptions(supersample=4, seed=5))
+    truth = scene.poses(0.0)
+    image = cam.render(scene.arena, truth)
+    by_id = {r.marker_id: r for r in scene.arena.robots.values()}
+    errs, radial = [], []
+    for refinement in ("none", "edge"):
+        corners, ids = MarkerDetector(scene.arena.dictionary_id(), refinement,
+                                      camera=scene.model).detect(image)
+        e, out = [], []
+        for c, i in zip(corners, ids, strict=True):
+            r = by_id.get(int(i))
+            if r is None:
+                continue
+            p = truth[r.name]
+            true_px = cam.project(marker_corners_3d(p["x_m"], p["y_m"], r.size_m,
+                                                    p["theta_rad"], r.height_m))
+            d = c - true_px
+            e.append(np.linalg.norm(d, axis=1))
+            away = true_px - true_px.mean(axis=0)
+            out.append((d * away).sum(axis=1) / np.linalg.norm(away, axis=1))
+        errs.append(float(np.mean(e)))
+        radial.append(float(np.mean(out)))
+    print(f"\ncorner error: none {errs[0]:.3f} px, edge {errs[1]:.3f} px; "
+          f"outward bias edge {radial[1]:+.3f} px")
+    assert errs[1] < 0.1
+    assert errs[1] < errs[0] / 3
+    assert abs(radial[1]) < 0.05
