@@ -48,6 +48,10 @@ Pair = Annotated[list[Annotated[float, Field(ge=0)]], BeforeValidator(_both_join
                  Field(min_length=2, max_length=2)]
 
 
+def _joints(what: str, unit: str) -> str:
+    return f"{what}, >= 0: one number for both joints or [joint 1, joint 2] {unit}"
+
+
 def pair(value: list[float]) -> tuple[float, float]:
     return float(value[0]), float(value[1])
 
@@ -88,8 +92,8 @@ class PdController(Section):
 
     kind: Literal["pd"] = Field(description="the control law: pd")
     enabled: bool = Field(True, description="false leaves the controller out of the runs")
-    kp: Pair = Field(description="proportional gain K_p per joint [N·m/rad]")
-    kd: Pair = Field(description="derivative gain K_d per joint [N·m·s/rad]")
+    kp: Pair = Field(description=_joints("proportional gain K_p", "[N·m/rad]"))
+    kd: Pair = Field(description=_joints("derivative gain K_d", "[N·m·s/rad]"))
 
     def gains(self) -> PdGains:
         return PdGains(pair(self.kp), pair(self.kd))
@@ -100,9 +104,9 @@ class FlcController(Section):
 
     kind: Literal["flc"] = Field(description="the control law: flc")
     enabled: bool = Field(True, description="false leaves the controller out of the runs")
-    k: Pair = Field(description="fuzzy output gain k per joint [N·m]")
-    a1: Pair = Field(description="error scale a1 per joint [1/rad]")
-    a2: Pair = Field(description="error-rate scale a2 per joint [s/rad]")
+    k: Pair = Field(description=_joints("fuzzy output gain k", "[N·m]"))
+    a1: Pair = Field(description=_joints("error scale a1", "[1/rad]"))
+    a2: Pair = Field(description=_joints("error-rate scale a2", "[s/rad]"))
 
     def gains(self) -> FlcGains:
         return FlcGains(pair(self.k), pair(self.a1), pair(self.a2))
@@ -113,9 +117,9 @@ class _Anfc(FlcController):
     dk/dt = γ(|e| + λ|ė|), k ∈ [k_min, k_max], k(0) = ``k`` (eq. 15, reconstructed)."""
 
     kind: Literal["anfc"] = Field(description="the control law: anfc")  # type: ignore[assignment]
-    k_min: Pair = Field(description="lower bound of the adapted gain per joint [N·m]")
-    k_max: Pair = Field(description="upper bound of the adapted gain per joint [N·m]")
-    gamma: Pair = Field(description="adaptation rate γ per joint [N·m/(rad·s)]")
+    k_min: Pair = Field(description=_joints("lower bound of the adapted gain", "[N·m]"))
+    k_max: Pair = Field(description=_joints("upper bound of the adapted gain", "[N·m]"))
+    gamma: Pair = Field(description=_joints("adaptation rate γ", "[N·m/(rad·s)]"))
 
     @model_validator(mode="after")
     def _k_within_bounds(self) -> _Anfc:
@@ -134,7 +138,7 @@ if TYPE_CHECKING:
 else:  # ``lambda`` is a Python keyword: a field of that name (not an alias, so that hints
     # and the generated reference say 'lambda') can only be added this way
     AnfcController = create_model("AnfcController", __base__=_Anfc, __doc__=_Anfc.__doc__, **{
-        "lambda": (Pair, Field(description="weight λ of the error rate per joint [s]"))})
+        "lambda": (Pair, Field(description=_joints("weight λ of the error rate", "[s]")))})
 
 
 Controller = Annotated[PdController | FlcController | AnfcController, Field(discriminator="kind")]
@@ -221,7 +225,7 @@ class P3Config(Section):
                                                "this order)")
     feedforward: Feedforward | None = Field(None, validate_default=True, description="the "
                                             "ANFC's feed-forward network (needed by anfc only)")
-    cases: dict[str, Case] = Field(default_factory=lambda: {"paper": Case()},
+    cases: dict[str, Case] = Field(default_factory=lambda: {"paper": {}}, validate_default=True,
                                    description="run conditions, by name: plant overrides")
     paper: Paper = Field(default_factory=Paper, description="how the paper scores")
 
