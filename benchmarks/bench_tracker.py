@@ -27,6 +27,7 @@ import platform
 import statistics
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -35,7 +36,7 @@ from vision.raycast import RaycastCamera
 from vision.scenes import Scene, reference_scene
 from vision.tracker import Tracker
 
-METHODS = {"edge": {"corner_refinement": "edge"},
+METHODS: dict[str, dict[str, Any]] = {"edge": {"corner_refinement": "edge"},
            "subpix 1.0 (old)": {"corner_refinement": "subpix", "subpix_window": 1.0},
            "subpix 0.3 (OpenCV default)": {"corner_refinement": "subpix", "subpix_window": 0.3}}
 DT_S = 0.37  # between frames: robots spread over the ellipse in few frames
@@ -50,14 +51,14 @@ def render(scene: Scene, frames: int) -> list[tuple[float, dict, np.ndarray]]:
     return out
 
 
-def tracker_for(scene: Scene, **options: object) -> Tracker:
+def tracker_for(scene: Scene, **options: Any) -> Tracker:
     arena = dataclasses.replace(scene.arena,
                                 tracker=dataclasses.replace(scene.arena.tracker, **options))
     return Tracker(arena, scene.model)
 
 
 def accuracy(scene: Scene, frames: list[tuple[float, dict, np.ndarray]],
-             **options: object) -> dict[str, float]:
+             **options: Any) -> dict[str, float]:
     tracker = tracker_for(scene, **options)
     pos, head, found, total, swaps = [], [], 0, 0, 0
     for t, truth, img in frames:
