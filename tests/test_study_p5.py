@@ -83,6 +83,100 @@ def test_missing_formation_position(tmp_path):
     expect_error(p, line_of(text, "  F1: {x_m: 0.0"), "formation.F8", "no desired position")
 
 
+def test_hull_errors(tmp_path):
+    p, text = variant(tmp_path, "radius_m: 3.0", "radius_m: -3.0")
+    expect_error(p, line_of(text, "radius_m: -3.0"), "hull.radius_m", "must be > 0, got -3")
+    p, text = variant(tmp_path, "corners: [L1, L2, L3, L4]", "corners: [L1, L2, L3, L3]")
+    expect_error(p, line_of(text, "corners: [L1"), "hull.corners",
+                 r"list every leader once \(L1, L2, L3, L4\)")
+    p, text = variant(tmp_path, "  L3: {role: leader, model: virtual, initial: {}}\n", "")
+    text = text.replace("  L4: {role: leader, model: virtual", "  L4: {role: follower, "
+                        "model: pioneer3dx_arm")
+    p.write_text(text)
+    expect_error(p, line_of(text, "corners: [L1"), "hull.corners", ">= 3 leaders")
+
+
+def test_formation_errors(tmp_path):
+    p, text = variant(tmp_path, "  F8: {x_m: 0.0, y_m: -0.5}", "  F9: {x_m: 0.0, y_m: -0.5}")
+    expect_error(p, line_of(text, "  F9: {x_m"), "formation.F9", "'F9' is not a follower")
+    p, text = variant(tmp_path, "F1: {x_m: 0.0, y_m: 1.75}", "F1: {x_m: 0.0, y: 1.75}")
+    expect_error(p, line_of(text, "F1: {x_m: 0.0, y:"), "formation.F1.y", "unknown key")
+
+
+def test_edge_and_pin_syntax(tmp_path):
+    p, text = variant(tmp_path, '"F1 - F8",', '"F1 ~ F8",')
+    expect_error(p, line_of(text, '"F1 ~ F8"'), "graph.edges[6]", "an edge is 'LEADER -> FOLLOWER'")
+    p, text = variant(tmp_path, '"F1 - F8",', '"F1 -> F8",')
+    expect_error(p, line_of(text, '"F1 -> F8"'), "graph.edges[6]", "write 'F1 - F8'")
+    p, text = variant(tmp_path, '"F1 - F8",', '"L1 - F8",')
+    expect_error(p, line_of(text, '"L1 - F8"'), "graph.edges[6]", "a leader edge is directed")
+    p, text = variant(tmp_path, '"F1 - F8",', '"F1 - F9",')
+    expect_error(p, line_of(text, '"F1 - F9"'), "graph.edges[6]", "'F9' is not a robot")
+    p, text = variant(tmp_path, 'pins: {"L2 -> F3": 1.0, "L1 -> F1": 0.57}', "pins: {}")
+    expect_error(p, line_of(text, "pins: {}"), "graph.pins", "pin at least one weight")
+    p, text = variant(tmp_path, '"L1 -> F1": 0.57', '"L1 -> F1": -0.57')
+    expect_error(p, line_of(text, "pins:"), "graph.pins.L1 -> F1", "must be > 0")
+    p, text = variant(tmp_path, "tolerance_m: 1.0e-6", "tolerance_m: 0")
+    expect_error(p, line_of(text, "tolerance_m: 0"), "graph.tolerance_m", "must be > 0")
+
+
+def test_reference_and_controllers_types(tmp_path):
+    p, text = variant(tmp_path, 'x_m: "4*cos(0.08*t)"', "x_m: true")
+    expect_error(p, line_of(text, "x_m: true"), "reference.x_m", "got a boolean")
+    p, text = variant(tmp_path, "  sgn:  {alpha_s: 1.0", "  # sgn:  {alpha_s: 1.0")
+    text = text.replace("  sigm: {alpha_s: 1.0", "  # sigm: {alpha_s: 1.0").replace(
+        "\ncontrollers:\n", "\ncontrollers: {}\n")
+    p.write_text(text)
+    expect_error(p, line_of(text, "controllers: {}"), "controllers",
+                 "expected a mapping of controllers")
+    p, text = variant(tmp_path, "beta_m_s2: 0.2", "beta_m_s2: -0.2")
+    expect_error(p, line_of(text, "beta_m_s2: -0.2"), "controllers.sigm.beta_m_s2",
+                 "must be >= 0, got -0.2")
+
+
+def test_arm_kinematics_dynamics_errors(tmp_path):
+    p, text = variant(tmp_path, "l2_m: 0.233, l3_m: 0.203}", "l2_m: 0.233}")
+    expect_error(p, line_of(text, "arm: {"), "arm.l3_m", "missing required field")
+    p, text = variant(tmp_path, "weights: [1.0, 1.0, 1.0, 1.0, 1.0]",
+                      "weights: [1.0, 1.0, 1.0, 0.0, 1.0]")
+    expect_error(p, line_of(text, "weights: [1.0, 1.0, 1.0, 0.0"), "kinematics.weights[3]",
+                 "must be > 0, got 0")
+    p, text = variant(tmp_path, "weights: [1.0, 1.0, 1.0, 1.0, 1.0]", "weights: [1.0]")
+    expect_error(p, line_of(text, "weights: [1.0]"), "kinematics.weights", "at least 5 items")
+    p, text = variant(tmp_path, "  velocity_reference: integrate\n",
+                      "  velocity_reference: integral\n")
+    expect_error(p, line_of(text, "velocity_reference: integral"),
+                 "kinematics.velocity_reference", "'integral' is not one of integrate, measured")
+    p, text = variant(tmp_path, "  max_u_m_s: 1.2", "  max_u: 1.2")
+    expect_error(p, line_of(text, "  max_u: 1.2"), "dynamics.max_u",
+                 r"unknown key \(did you mean 'max_u_m_s'\?\)")
+    p, text = variant(tmp_path, "  k_u: 2.0", "  k_u: fast")
+    expect_error(p, line_of(text, "  k_u: fast"), "dynamics.k_u", "expected a number")
+
+
+def test_start_metrics_plots_errors(tmp_path):
+    p, text = variant(tmp_path, "min_separation_m: 0.8", "min_separation_m: 3.0")
+    expect_error(p, line_of(text, "min_separation_m: 3.0"), "start.min_separation_m",
+                 "too small for this separation")
+    p, text = variant(tmp_path, "centre_m: [4.0, 0.0]", "centre_m: [4.0]")
+    expect_error(p, line_of(text, "centre_m: [4.0]"), "start.centre_m", "at least 2 items")
+    p, text = variant(tmp_path, "last_fraction: 0.5", "last_fraction: 1.5")
+    expect_error(p, line_of(text, "last_fraction: 1.5"), "metrics.last_fraction",
+                 "must be <= 1, got 1.5")
+    p, text = variant(tmp_path, "snapshots_s: [0, 10, 20, 40, 59.9]", "snapshots_s: 10")
+    expect_error(p, line_of(text, "snapshots_s: 10"), "plots.snapshots_s", "expected a list")
+
+
+def test_role_and_follower_initial(tmp_path):
+    p, text = variant(tmp_path, "F1: {role: follower", "F1: {role: chaser")
+    expect_error(p, line_of(text, "F1: {role: chaser"), "robots.F1.role",
+                 "'chaser' is not one of follower, leader")
+    p, text = variant(tmp_path, "F1: {role: follower, model: pioneer3dx_arm, initial: {}}",
+                      "F1: {role: follower, model: pioneer3dx_arm, initial: {z_m: 1.0}}")
+    expect_error(p, line_of(text, "F1: {role"), "robots.F1.initial.z_m",
+                 "unknown key 'z_m' \\(x_m, y_m, theta_rad")
+
+
 # world, agents ------------------------------------------------------------------------------
 def test_world_leaders_on_the_corners_followers_random_from_seed(exp):
     study = exp.study
@@ -126,6 +220,20 @@ def test_device_clamps_and_virtual_leader_ignores_commands(exp):
     assert lead.apply({"virtual": 1.0}) == {}
     dev.close()
     assert world.plants["F1"].cmd.tolist() == [0.0] * 5
+
+
+def test_followers_command_every_key_their_device_needs(exp):
+    run = RunSpec("circle", "sigm")
+    world = exp.study.build_world(run, np.random.default_rng(1))
+    for agent in exp.study.agents(run):
+        if agent.robot in exp.study.followers:
+            dev = open_device("manipulator+sim://", name=agent.robot,
+                              plant=world.plants[agent.robot])
+            assert set(dev.required_command_keys()) <= set(agent.command_keys)
+            assert agent.command_keys == ("u_m_s", "w_rad_s", "q1_rate_rad_s",
+                                          "q2_rate_rad_s", "q3_rate_rad_s")
+        else:
+            assert agent.command_keys == ()  # a virtual leader is not actuated
 
 
 # the whole loop -------------------------------------------------------------------------------

@@ -41,6 +41,22 @@ def followers_of(setup: Setup) -> tuple[str, ...]:
     return tuple(n for n, r in setup.robots.items() if r.role == "follower")
 
 
+class KeysFirst(Section):
+    """A section whose unknown keys are reported before its missing ones, as the hand-written
+    ``check_keys`` did (pydantic validates the fields first: a misspelt required key would
+    come back as 'missing required field' instead of 'unknown key (did you mean ...?)')."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _unknown_keys_first(cls, data: Any) -> Any:
+        if isinstance(data, Mapping):
+            for key in data:
+                if key not in cls.model_fields:
+                    raise ValidationError.from_exception_data(cls.__name__, [
+                        {"type": "extra_forbidden", "loc": (key,), "input": data[key]}])
+        return data
+
+
 class P5Robot(RobotSection):
     """``robots.<name>``: a virtual leader or a mobile manipulator (Pioneer 3-DX + 3-DOF arm)."""
 
@@ -74,7 +90,7 @@ class P5Robot(RobotSection):
         return value
 
 
-class Hull(Section):
+class Hull(KeysFirst):
     """``hull``: the leaders' polygon, corners on a circle around the reference point."""
 
     radius_m: float = Field(gt=0, description="radius of the circle through the corners [m]")
@@ -95,7 +111,7 @@ class Hull(Section):
         return value
 
 
-class Offset(Section):
+class Offset(KeysFirst):
     """``formation.<follower>``: a follower's desired place relative to the reference point."""
 
     x_m: float = Field(description="desired x offset from the reference point [m]")
@@ -105,7 +121,7 @@ class Offset(Section):
 Switch = Literal["sigm", "sgn"]
 
 
-class Controller(Section):
+class Controller(KeysFirst):
     """``controllers.<name>``: one containment law (eq. 6); each gives one run."""
 
     alpha_s: float = Field(gt=0, description="α, weight of the velocity differences [s]")
@@ -117,7 +133,7 @@ class Controller(Section):
                            "law) or 'sgn' (Cao et al.'s, the chattering baseline)")
 
 
-class Graph(Section):
+class Graph(KeysFirst):
     """``graph``: the edge set; weights are computed from the desired positions."""
 
     edges: list[str] = Field(description="'LEADER -> FOLLOWER' (directed: leaders only "
@@ -195,7 +211,7 @@ def pin_edges(pins: Mapping[str, float]) -> dict[tuple[str, str], float]:
     return out
 
 
-class Reference(Section):
+class Reference(KeysFirst):
     """``reference``: the point the leaders' square rides on, expressions of t [s]."""
 
     x_m: str | float = Field(description="x of the reference point, an expression of t such "
@@ -211,7 +227,7 @@ class Reference(Section):
         return value
 
 
-class Arm(Section):
+class Arm(KeysFirst):
     """``arm``: the 3-DOF arm's geometry (§5); all four keys, or none for the paper's arm."""
 
     a_m: float = Field(ge=0, description="platform centre to the arm's base [m]")
@@ -227,7 +243,7 @@ def _paper_arm() -> Arm:
 Positive = Annotated[float, Field(gt=0)]
 
 
-class Kinematics(Section):
+class Kinematics(KeysFirst):
     """``kinematics``: the pseudo-inverse kinematic controller (our choices)."""
 
     weights: list[Positive] = Field(
@@ -245,7 +261,7 @@ class Kinematics(Section):
                                  "measured: v_ref = v_i + u_i dt")
 
 
-class Dynamics(Section):
+class Dynamics(KeysFirst):
     """``dynamics``: the platform's model and eq. 15's dynamic compensation."""
 
     theta: list[float] = Field(
@@ -269,7 +285,7 @@ class Dynamics(Section):
         return value
 
 
-class Start(Section):
+class Start(KeysFirst):
     """``start``: random follower starts drawn from the seed (heading uniform in [−π, π))."""
 
     centre_m: list[float] = Field(default_factory=lambda: [4.0, 0.0], min_length=2,
@@ -291,7 +307,7 @@ class Start(Section):
         return self
 
 
-class Metrics(Section):
+class Metrics(KeysFirst):
     """``metrics``: the 'last part' of a run and the checks' tolerances."""
 
     last_fraction: float = Field(0.5, gt=0, le=1, description="the last part: this fraction "
@@ -307,7 +323,7 @@ class Metrics(Section):
                                 "TV(sgn) (total variation of u, ω per follower per second)")
 
 
-class Plots(Section):
+class Plots(KeysFirst):
     """``plots``: the figures' options."""
 
     snapshots_s: list[float] = Field(default_factory=list, description="times of the hull "
@@ -342,7 +358,7 @@ def solve_weights(graph: Graph, positions: Mapping[str, tuple[float, float]],
                                      tol_m=graph.tolerance_m)
 
 
-class P5Config(Section):
+class P5Config(KeysFirst):
     """P5's top-level sections (field order matters: ``graph`` is solved with ``hull`` and
     ``formation`` already validated)."""
 
