@@ -14,7 +14,7 @@ from hil.plugins import PluginError, Registry
 from hil.studies.base import Study
 
 STUDIES = Registry("study", "hil.studies", {
-    "p1_formation": "hil.studies.p1_formation:P1Formation",
+    "p1_formation": "hil.studies.p1_formation.study:P1Formation",
     "p2_consensus": "hil.studies.p2_consensus:P2Consensus",
     "p3_scara": "hil.studies.p3_scara.study:P3Scara",
     "p4_leader_selection": "hil.studies.p4_leader_selection:P4LeaderSelection",
