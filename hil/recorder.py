@@ -3,6 +3,10 @@
 ``states.csv``, ``commands.csv``, ``events.csv``: one row per robot per tick, columns ``t`` [s],
 ``robot``, ``tick``, then the quantities with their units in the names. ``recording.mcap``: every
 message that crossed the bus on its own topic, JSON with a JSON schema (Foxglove opens it).
+
+Every period ends the MCAP chunk and writes it, with a provisional data-end and footer, in one
+``pwrite``; the next period writes over that footer. So a file cut by SIGKILL is still a
+complete MCAP file that the standard reader opens, missing at most the last period.
 """
 
 from __future__ import annotations
@@ -10,11 +14,14 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from mcap.data_stream import RecordBuilder
+from mcap.records import DataEnd, Footer
 from mcap.writer import CompressionType, Writer
 
 from hil.studies.base import RunData, RunSpec
@@ -44,12 +51,17 @@ class _Table:
             self._writer.writerow(_fmt(row))
 
     def _rewrite(self) -> None:
+        """A new column: the whole table again, swapped in whole (a kill keeps one of the two)."""
         self._fh.close()
-        self._fh = self.path.open("w", newline="", encoding="utf-8")
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", newline="", encoding="utf-8") as fh:
+            writer = csv.DictWriter(fh, fieldnames=self.columns, extrasaction="ignore")
+            writer.writeheader()
+            for row in self.rows:
+                writer.writerow(_fmt(row))
+        tmp.replace(self.path)
+        self._fh = self.path.open("a", newline="", encoding="utf-8")
         self._writer = csv.DictWriter(self._fh, fieldnames=self.columns, extrasaction="ignore")
-        self._writer.writeheader()
-        for row in self.rows:
-            self._writer.writerow(_fmt(row))
 
     def flush(self) -> None:
         self._fh.flush()
@@ -61,6 +73,46 @@ class _Table:
 
 def _fmt(row: Mapping[str, Any]) -> dict[str, Any]:
     return {k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()}
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+
+
+def _provisional_end() -> bytes:
+    """Data end + an empty footer + magic: what makes a file cut here a valid MCAP file."""
+    rb = RecordBuilder()
+    DataEnd(0).write(rb)
+    Footer(0, 0, 0).write(rb)
+    return bytes(rb.end()) + _MAGIC
+
+
+class _PeriodStream:
+    """The MCAP writer's output: buffered, and committed once per period with one ``pwrite``
+    that ends in a provisional footer (written over by the next commit)."""
+
+    def __init__(self, path: Path) -> None:
+        self._fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
+        self._pos = 0
+        self._buf = bytearray()
+        self._end = _provisional_end()
+
+    def write(self, data: bytes) -> int:
+        self._buf += data
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos + len(self._buf)
+
+    def flush(self) -> None:
+        pass  # commit() decides when bytes reach the file
+
+    def commit(self, final: bool = False) -> None:
+        os.pwrite(self._fd, bytes(self._buf) + (b"" if final else self._end), self._pos)
+        self._pos += len(self._buf)
+        self._buf.clear()
+        if final:
+            os.ftruncate(self._fd, self._pos)
+            os.close(self._fd)
 
 
 def _schema(kind: str) -> bytes:
@@ -80,12 +132,13 @@ class RunRecorder:
         self.spec = spec
         folder.mkdir(parents=True, exist_ok=True)
         self.tables = {name: _Table(folder / f"{name}.csv") for name in TABLES}
-        self._mcap_fh = (folder / "recording.mcap").open("wb")
-        # small chunks: a crash keeps all but the last few periods readable in the MCAP too
-        self._mcap = Writer(self._mcap_fh, chunk_size=64 * 1024,
+        self._stream = _PeriodStream(folder / "recording.mcap")
+        self._mcap = Writer(self._stream, chunk_size=64 * 1024,  # type: ignore[arg-type]
                             compression=CompressionType.NONE)
         self._mcap.start(profile="", library="hil")
         self._mcap.add_metadata("hil.run", {k: str(v) for k, v in meta.items()})
+        self._mcap.flush()
+        self._stream.commit()
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._closed = False
@@ -118,9 +171,11 @@ class RunRecorder:
         self.tables[table].add(row)
 
     def flush(self) -> None:
+        """End the period: tables flushed, the MCAP chunk closed and committed."""
         for table in self.tables.values():
             table.flush()
-        self._mcap_fh.flush()
+        self._mcap.flush()
+        self._stream.commit()
 
     def close(self) -> None:
         if self._closed:
@@ -129,7 +184,7 @@ class RunRecorder:
         for table in self.tables.values():
             table.close()
         self._mcap.finish()
-        self._mcap_fh.close()
+        self._stream.commit(final=True)
 
 
 def _to_float(value: str) -> float:
