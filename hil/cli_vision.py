@@ -69,7 +69,9 @@ def register(subparsers: Any) -> None:
     tr.add_argument("source", help="camera index, /dev/videoN, video file, image or folder")
     tr.add_argument("--arena", required=True)
     tr.add_argument("--camera", help="camera file (default: the arena's)")
-    tr.add_argument("--json", action="store_true", help="one JSON object per frame")
+    tr.add_argument("--json", action="store_true",
+                    help="one JSON object per frame; per robot x, y [m], theta [rad], stale, "
+                         "measured (in this frame, else predicted), age_s (since measured)")
     tr.add_argument("--annotate", metavar="OUT",
                     help="write frames with detections drawn: a folder, or a .mp4/.avi file")
     tr.add_argument("--fps", type=float, default=10.0, help="frame rate of an image folder")
@@ -134,19 +136,27 @@ def _camera_for(args: argparse.Namespace, arena: Any) -> Any:
 def _cmd_arena(args: argparse.Namespace) -> int:
     import cv2
 
-    from vision.arena import load_arena
+    from vision.arena import default_table_frame_path, load_arena
     from vision.calibrate import calibrate_arena
 
-    arena = load_arena(args.arena)
+    arena = load_arena(args.arena, require_table_frame=False)
     camera = _camera_for(args, arena)
     image = cv2.imread(args.image, cv2.IMREAD_GRAYSCALE)
     if image is None:
         raise HilError(f"{args.image}: cannot read this image")
     cal = calibrate_arena(image, arena, camera)
     print(cal.report())
-    out = args.output or arena.table_frame_path or Path(args.arena).with_suffix(".table.yaml")
+    default = default_table_frame_path(args.arena)
+    out = Path(args.output or arena.table_frame_path or default)
     cal.frame.save(out, cal.residual_mm)
     print(f"wrote {out}")
+    named = arena.table_frame_path
+    if named is not None and out.resolve() == named.resolve():
+        print(f"`hil track --arena {args.arena}` uses it (the arena's table_frame)")
+    elif out.resolve() == default.resolve():
+        print(f"`hil track --arena {args.arena}` uses it (found beside the arena)")
+    else:
+        print(f"note: `hil track` uses it once the arena says `table_frame: {out}`")
     return 0
 
 
@@ -218,13 +228,16 @@ def _cmd_track(args: argparse.Namespace) -> int:
     arena = load_arena(args.arena)
     camera = _camera_for(args, arena)
     table = None
-    if arena.table_frame_path is not None and arena.table_frame_path.exists():
+    if arena.table_frame_path is not None:
         table = load_table_frame(arena.table_frame_path, camera)
+        print(f"table frame: {arena.table_frame_path} (fixed camera; `table_frame: null` in the "
+              "arena solves it from the corner markers instead)", file=sys.stderr)
     tracker: Tracker | None = None
     annotator = Annotator(args.annotate) if args.annotate else None
     names = list(arena.robots)
     if not args.json:
-        print("    t_s  frame  " + "  ".join(f"{n:>26}" for n in names))
+        print("    t_s  frame  " + "  ".join(f"{n:>26}" for n in names)
+              + "   (x y [m], heading [deg]; ~ predicted, * stale)")
     try:
         with open_source(args.source, fps=args.fps) as source:
             for frame in source:
@@ -238,7 +251,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
                 out = tracker.process(frame.image, frame.t_s)
                 if args.json:
                     robots = {n: {"x": round(p.x_m, 6), "y": round(p.y_m, 6),
-                                  "theta": round(p.theta_rad, 6), "stale": p.stale}
+                                  "theta": round(p.theta_rad, 6), "stale": p.stale,
+                                  "measured": p.measured, "age_s": round(p.age_s, 6)}
                               for n, p in out.poses.items()}
                     print(json.dumps({"t": round(frame.t_s, 6), "frame": frame.index,
                                       "robots": robots}), flush=True)
@@ -248,7 +262,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
                         p = out.poses.get(n)
                         cells.append(f"{'-':>26}" if p is None else
                                      f"{p.x_m:+8.4f} {p.y_m:+8.4f} "
-                                     f"{math.degrees(p.theta_rad):+7.1f}{'*' if p.stale else ' '}")
+                                     f"{math.degrees(p.theta_rad):+7.1f}"
+                                     f"{'*' if p.stale else '~' if not p.measured else ' '}")
                     print(f"{frame.t_s:7.2f} {frame.index:6d}  " + "  ".join(cells), flush=True)
                 if annotator is not None:
                     annotator.write(frame.image, out, tracker)

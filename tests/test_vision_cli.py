@@ -35,6 +35,7 @@ def test_board_and_markers_sheets(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert main(["board", "--squares", "7x5", "--square-m", "0.03", "--marker-m", "0.022",
                  "-o", str(tmp_path / "board.pdf")]) == 0
     png = cv2.imread(str(tmp_path / "board.png"), cv2.IMREAD_GRAYSCALE)
+    assert png is not None
     # page = board (210 x 150 mm) + margins (40 mm, 52 mm) at 300 dpi
     assert png.shape[1] == pytest.approx((210 + 40) / 25.4 * 300, abs=2)
     assert (tmp_path / "board.pdf").read_bytes().startswith(b"%PDF")
@@ -43,7 +44,9 @@ def test_board_and_markers_sheets(tmp_path: Path, capsys: pytest.CaptureFixture[
     det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
     found = []
     for page in sorted(tmp_path.glob("m*.png")):
-        _, ids, _ = det.detectMarkers(cv2.imread(str(page), cv2.IMREAD_GRAYSCALE))
+        img = cv2.imread(str(page), cv2.IMREAD_GRAYSCALE)
+        assert img is not None
+        _, ids, _ = det.detectMarkers(img)
         found += [int(i) for i in ids.reshape(-1)]
     assert sorted(found) == [0, 1, 2, 3, *range(10, 18)]
     assert "wrote" in capsys.readouterr().out
@@ -75,6 +78,7 @@ def test_calibrate_arena_and_track(tmp_path: Path, capsys: pytest.CaptureFixture
     text = capsys.readouterr().out
     assert "residual per corner marker" in text and "camera at x" in text
     assert (tmp_path / "table.yaml").exists()
+    assert "uses it once the arena says `table_frame:" in text  # not where track looks
 
     frames = tmp_path / "frames"
     frames.mkdir()
@@ -85,14 +89,16 @@ def test_calibrate_arena_and_track(tmp_path: Path, capsys: pytest.CaptureFixture
         cv2.imwrite(str(frames / f"f{k:03d}.png"), scene.camera.render_scene(scene.arena, truth))
     assert main(["track", str(frames), "--arena", str(arena), "--json", "--annotate",
                  str(tmp_path / "ann")]) == 0
-    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    captured = capsys.readouterr()
+    assert "table frame:" not in captured.err  # none beside the arena: solved live
+    lines = [json.loads(x) for x in captured.out.splitlines()]
     assert [x["frame"] for x in lines] == [0, 1, 2, 3]
     assert lines[2]["t"] == pytest.approx(0.2)
     for rec, truth in zip(lines, truths, strict=True):
         assert set(rec["robots"]) == set(truth)
         for name, p in rec["robots"].items():
             assert math.hypot(p["x"] - truth[name]["x_m"], p["y"] - truth[name]["y_m"]) < 0.003
-            assert p["stale"] is False
+            assert p["stale"] is False and p["measured"] is True and p["age_s"] == 0.0
     assert len(list((tmp_path / "ann").glob("*.png"))) == 4
 
     assert main(["track", str(frames), "--arena", str(arena)]) == 0  # live table
@@ -126,3 +132,42 @@ def test_calibrate_intrinsics_from_video_prints_advice(tmp_path: Path,
     assert "views.avi#4" in text
     assert "advice (coverage is poor):" in text and "tilt the board" in text
     assert out.exists()
+
+
+def test_calibrated_table_frame_is_found_by_track(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    arena = write_arena(tmp_path)
+    scene = reference_scene(1280, 720)
+    cv2.imwrite(str(tmp_path / "empty.png"), scene.camera.render_scene(scene.arena, {}))
+    assert main(["calibrate", "arena", str(tmp_path / "empty.png"), "--arena", str(arena)]) == 0
+    assert (tmp_path / "arena.table.yaml").exists()
+    assert "uses it (found beside the arena)" in capsys.readouterr().out
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    truth = scene.poses(0.0)
+    hidden = dict(truth)
+    del hidden["r2"]
+    # frames of the robots only (no corner markers): only the stored table frame places them
+    planes = scene.camera.scene_planes(scene.arena, truth)[len(scene.arena.corners):]
+    cv2.imwrite(str(frames / "f000.png"), scene.camera.render_planes(planes))
+    planes = scene.camera.scene_planes(scene.arena, hidden)[len(scene.arena.corners):]
+    cv2.imwrite(str(frames / "f001.png"), scene.camera.render_planes(planes))
+    assert main(["track", str(frames), "--arena", str(arena), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert f"table frame: {tmp_path / 'arena.table.yaml'}" in captured.err
+    first, second = (json.loads(x) for x in captured.out.splitlines())
+    for name, p in first["robots"].items():
+        assert math.hypot(p["x"] - truth[name]["x_m"], p["y"] - truth[name]["y_m"]) < 0.003
+    r2 = second["robots"]["r2"]
+    assert r2["measured"] is False and r2["age_s"] == pytest.approx(0.1)
+    assert r2["stale"] is False  # one missed frame (0.1 s <= stale_after_s 0.15 s)
+
+
+def test_missing_table_frame_named_in_arena_is_one_line_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    arena = write_arena(tmp_path)
+    arena.write_text(arena.read_text() + "table_frame: lost.yaml\n")
+    assert main(["track", str(tmp_path), "--arena", str(arena)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert f"arena.yaml:{len(arena.read_text().splitlines())}: table_frame: no such file" in err

@@ -102,3 +102,26 @@ def test_table_frame_round_trip(tmp_path: Path) -> None:
     assert back.has_pose
     p = np.array([[0.1, 0.2, 0.05]])
     assert np.allclose(back.image_to_table(frame.table_to_image(p), 0.05), p[:, :2], atol=1e-6)
+
+
+def test_table_frame_default_beside_the_arena_and_missing_named_file(tmp_path: Path) -> None:
+    from vision.arena import default_table_frame_path
+
+    path = tmp_path / "arena.yaml"
+    path.write_text(GOOD)
+    assert load_arena(path).table_frame_path is None  # none written yet: solved live
+    default = default_table_frame_path(path)
+    assert default == tmp_path / "arena.table.yaml"
+    default.write_text("homography: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n")
+    assert load_arena(path).table_frame_path == default  # found without a table_frame key
+    path.write_text(GOOD + "table_frame: null\n")
+    assert load_arena(path).table_frame_path is None  # explicitly none
+    path.write_text(GOOD + "table_frame: frames/table.yaml\n")
+    with pytest.raises(ConfigError) as info:
+        load_arena(path)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith(f"{path}:11: table_frame: no such file")
+    assert "hil calibrate arena" in msg
+    # `hil calibrate arena` loads it before the file exists
+    assert load_arena(path, require_table_frame=False).table_frame_path == \
+        tmp_path / "frames" / "table.yaml"

@@ -9,7 +9,8 @@ Table frame: x, y on the table surface [m], z up. Layout (see experiments/arena.
     robot_markers: {size_m: 0.05, height_m: 0.05}
     robots: {F1: 10, F2: 11, L: 13}      # or F1: {id: 10, height_m: 0.06, size_m: 0.04}
     camera: camera.yaml                  # optional, relative to this file
-    table_frame: table.yaml              # optional, written by `hil calibrate arena`
+    table_frame: table.yaml              # optional (default: ARENA.table.yaml if it exists,
+                                         # as `hil calibrate arena` writes it; null: none)
     tracker: {stale_after_s: 0.15, coast_s: 0.3, alpha: 0.9, beta: 0.5}
 
 Corner markers lie flat on the table (z = 0) with their top edge (corners 0→1) toward +y.
@@ -114,7 +115,16 @@ def read_dictionary(node: Node) -> str:
     return node.as_str(set(dictionary_names()))
 
 
-def arena_from_node(root: Node, base_dir: Path) -> Arena:
+def default_table_frame_path(arena_path: str | Path) -> Path:
+    """Where ``hil calibrate arena`` writes the table frame by default: ARENA.table.yaml."""
+    return Path(arena_path).with_suffix(".table.yaml")
+
+
+def arena_from_node(root: Node, base_dir: Path, default_table: Path | None = None,
+                    require_table_frame: bool = True) -> Arena:
+    """The arena of a parsed file (see the module docstring); ``default_table``: the table
+    frame used when the file names none and that file exists; ``require_table_frame``: a named
+    table frame must exist (off for ``hil calibrate arena``, which writes it)."""
     root.check_keys({"dictionary", "corner_markers", "robot_markers", "robots", "camera",
                      "table_frame", "tracker", "description"},
                     required={"dictionary", "corner_markers", "robots"})
@@ -196,11 +206,26 @@ def arena_from_node(root: Node, base_dir: Path) -> Arena:
         if 4 - 2 * tracker.alpha - tracker.beta <= 0:
             raise tnode.error("alpha-beta filter unstable: need 4 - 2·alpha - beta > 0")
 
-    return Arena(dictionary, corner_size, corners, robots, path_of("camera"),
-                 path_of("table_frame"), tracker, root.file)
+    if "table_frame" in root:
+        table = path_of("table_frame")  # table_frame: null → none, solved live
+        if table is not None and require_table_frame and not table.exists():
+            raise root["table_frame"].error(
+                f"no such file: {table} (write it with `hil calibrate arena IMAGE --arena "
+                f"{root.file}`, or remove the key to solve the frame from the corner markers)")
+    else:
+        table = default_table if default_table is not None and default_table.exists() else None
+
+    return Arena(dictionary, corner_size, corners, robots, path_of("camera"), table, tracker,
+                 root.file)
 
 
-def load_arena(path: str | Path) -> Arena:
-    """Read an arena YAML file; every error is one line ``file:line: field: message``."""
+def load_arena(path: str | Path, require_table_frame: bool = True) -> Arena:
+    """Read an arena YAML file; every error is one line ``file:line: field: message``.
+
+    The table frame is the file named by ``table_frame`` (an error if it is missing, unless
+    ``require_table_frame`` is off), else ARENA.table.yaml beside the arena if it exists (where
+    ``hil calibrate arena`` writes it), else none (``table_frame: null`` forces none).
+    """
     p = Path(path)
-    return arena_from_node(load_file(p), p.parent)
+    return arena_from_node(load_file(p), p.parent, default_table_frame_path(p),
+                           require_table_frame)
