@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from hil.cli import main
+from hil.errors import ConfigError
 from hil.experiment import load_experiment
 from hil.runner import Runner, RunOptions
 from tests import config_variants
@@ -33,7 +34,7 @@ def test_runs_of_the_shipped_files():
     assert [r.case for r in nl.study.runs()] == ["1a", "3a", "1b", "3b"]
     rd = load_experiment(ROOT / "p4_formation_random_dt.yaml")
     assert [r.case for r in rd.study.runs()] == ["1a", "3a"]
-    assert rd.default_link.update_std_s == 0.5
+    assert rd.setup.default_link.update_std_s == 0.5
     el = load_experiment(ROOT / "p4_formation_elastic.yaml")
     assert [r.label for r in el.study.runs()] == ["1a-elastic", "2a-elastic"]
 
@@ -50,9 +51,13 @@ def test_wrong_model(tmp_path):
 
 
 def test_update_time_not_a_whole_number_of_periods(tmp_path):
-    p, text = variant(tmp_path, "default: {update_s: 2.0}", "default: {update_s: 3.0}")
-    expect_error(p, line_of(text, "update_s: 3.0"), "bus.links.default.update_s",
-                 "whole number of periods")
+    # raised from configure: the bus section is the runner's and Setup carries no line for a
+    # link, so the error names the field without file:line (see check_update_periods)
+    p, _ = variant(tmp_path, "default: {update_s: 2.0}", "default: {update_s: 3.0}")
+    with pytest.raises(ConfigError) as exc:
+        load_experiment(p)
+    assert str(exc.value) == ("bus.links.default.update_s: the update time must be a whole "
+                              "number of periods (period_s 2 s)")
 
 
 def test_unknown_tuning_in_a_case(tmp_path):
@@ -87,6 +92,61 @@ def test_error_range_without_zero(tmp_path):
     p, text = variant(tmp_path, "    e_dr_range_m: [-90.0, 1100.0]\n",
                       "    e_dr_range_m: [5.0, 1100.0]\n")
     expect_error(p, line_of(text, "[5.0, 1100.0]"), "tunings.a.e_dr_range_m", "contain 0")
+
+
+def test_vehicle_and_controller_errors(tmp_path):
+    p, text = variant(tmp_path, "vehicle: {r_limit_m: 20.0,", "vehicle: {r_limit_m: -20.0,")
+    expect_error(p, line_of(text, "r_limit_m: -20.0"), "vehicle.r_limit_m", "must be > 0, got -20")
+    p, text = variant(tmp_path, "  fuzzy: {elastic: false}", "  fuzzy: {elastc: false}")
+    expect_error(p, line_of(text, "elastc"), "controllers.fuzzy.elastc",
+                 "unknown key .did you mean .elastic.")
+
+
+def test_formation_errors(tmp_path):
+    p, text = variant(tmp_path, "  leader: L\n", "  leader: F1\n")
+    expect_error(p, line_of(text, "leader: F1"), "formation.leader",
+                 "robot 'F1' has role 'follower', expected 'leader'")
+    p, text = variant(tmp_path, "    F2: {dr_des_m: -100.0, cr_des_m: -50.0}\n", "")
+    expect_error(p, line_of(text, "    F1: {dr_des_m"), "formation.followers.F2",
+                 "robot 'F2' has no desired DR/CR position")
+    p, text = variant(tmp_path, "  recompute: on_update\n", "  recompute: sometimes\n")
+    expect_error(p, line_of(text, "recompute: sometimes"), "formation.recompute",
+                 "'sometimes' is not one of every_tick, on_update")
+
+
+def test_case_errors(tmp_path):
+    p, text = variant(tmp_path, "vx_m_s: 3.0, vy_m_s: 4.0}", "vx_m_s: 3.0, vy_m_s: 4.0, b_m_s: 1}")
+    expect_error(p, line_of(text, "b_m_s: 1}"), "cases.1a.leader.b_m_s",
+                 "not a key of a linear motion")
+    p, text = variant(tmp_path, "vx_m_s: 3.0, vy_m_s: 4.0}", "vx_m_s: 3.0}")
+    expect_error(p, line_of(text, "vx_m_s: 3.0}"), "cases.1a.leader.vy_m_s",
+                 "missing required field")
+    p, text = variant(tmp_path, "followers: {F1: {x_m: -200.0, y_m: 100.0}, F2:",
+                      "followers: {F1: {x_m: -200.0, y_m: 100.0}, F3:")
+    expect_error(p, line_of(text, "F3:"), "cases.1a.followers.F3", "unknown key")
+    p, text = variant(tmp_path, "    tuning: a\n", "    tuning: a\n    controllers: [fuzy]\n")
+    expect_error(p, line_of(text, "[fuzy]"), "cases.1a.controllers[0]",
+                 "'fuzy' is not one of fuzzy")
+    p, text = config_variants.variant(NONLINEAR, tmp_path, "omega_rad_s: pi/200}",
+                                      "omega_rad_s: tau/2}")
+    expect_error(p, line_of(text, "tau/2"), "cases.1a.leader.omega_rad_s",
+                 "expected a number or 'pi/N', got 'tau/2'")
+
+
+def test_only_cases_checks_and_paper_errors(tmp_path):
+    p, text = variant(tmp_path, "seed: 4\n", "seed: 4\nonly_cases: [1a, 9z]\n")
+    expect_error(p, line_of(text, "[1a, 9z]"), "only_cases[1]", "unknown case '9z'")
+    p, text = variant(tmp_path, "[[3a, 4a], [3b, 4b]]", "[[3a, 4a], [3b, 5b]]")
+    expect_error(p, line_of(text, "[3b, 5b]"), "checks.invariant_pairs[1]", "unknown case '5b'")
+    p, text = variant(tmp_path, "[[3a, 4a], [3b, 4b]]", "[[3a, 4a], [3b]]")
+    expect_error(p, line_of(text, "[3b]]"), "checks.invariant_pairs[1]",
+                 "a pair is .CASE, ROTATED_CASE.")
+    p, text = variant(tmp_path, "  1a: {F1: {dr_pct: 0.209,", "  1a: {F3: {dr_pct: 0.209,")
+    expect_error(p, line_of(text, "1a: {F3"), "paper.1a.F3", "unknown key")
+    p, text = variant(tmp_path, "  2a: {F1: {dr_pct: 0.291,", "  2a: {F1: {dr_pct: -0.291,")
+    expect_error(p, line_of(text, "-0.291"), "paper.2a.F1.dr_pct", "must be >= 0, got -0.291")
+    p, text = variant(tmp_path, "  1b: {F1: {dr_pct: 0.080,", "  9b: {F1: {dr_pct: 0.080,")
+    expect_error(p, line_of(text, "9b: {"), "paper.9b", "unknown case '9b'")
 
 
 # the bus delivers the leader every Δt ------------------------------------------------------------

@@ -7,8 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from hil.cli import main
+from hil.errors import ConfigError
 from hil.experiment import load_experiment
 from hil.studies.base import RunSpec
 from tests import config_variants
@@ -82,6 +84,33 @@ def test_selection_and_robot_errors(tmp_path):
     p, text = variant(tmp_path, "V1: {x_m: 100, y_m: 0, vx_m_s: 5, vy_m_s: 5}",
                       "V1: {x_m: 100, y_m: 0, vx_m_s: 5, vz_m_s: 5}")
     expect_error(p, line_of(text, "vz_m_s"), "cases.case1.vehicles.V1.vz_m_s", "unknown key")
+
+
+def test_vehicle_fis_and_missing_vehicle_errors(tmp_path):
+    p, text = variant(tmp_path, "  k_m_s_per_deg: 0.05\n", "  k_m_s_per_deg: 0\n")
+    expect_error(p, line_of(text, "k_m_s_per_deg: 0"), "vehicle.k_m_s_per_deg",
+                 "must be > 0, got 0")
+    p, text = variant(tmp_path, "fis1: {case1: V2,", "fis9: {case1: V2,")
+    expect_error(p, line_of(text, "fis9: {"), "paper.fis9", "unknown FIS 'fis9'")
+    p, text = variant(tmp_path, "    defuzz: mom\n", "    defuzz: mode\n")
+    expect_error(p, line_of(text, "defuzz: mode"), "fis.fis1.defuzz", "'mode' is not one of")
+    p, text = variant(tmp_path, "      V3: {x_m: 0, y_m: 200, vx_m_s: 5, vy_m_s: 5}\n", "")
+    expect_error(p, line_of(text, "      V1: {x_m: 100, y_m: 0, vx_m_s: 5"),
+                 "cases.case1.vehicles.V3", "missing required field")
+
+
+def test_one_vehicle_is_not_a_selection(tmp_path):
+    doc = yaml.safe_load(EXP.read_text())
+    doc["robots"] = {"V1": doc["robots"]["V1"]}
+    for case in doc["cases"].values():
+        case["vehicles"] = {"V1": case["vehicles"]["V1"]}
+    doc["paper"] = {}
+    p = tmp_path / "one.yaml"
+    p.write_text(yaml.safe_dump(doc, sort_keys=False))  # the rules follow the inputs' order
+    with pytest.raises(ConfigError) as exc:
+        load_experiment(p)
+    # raised from configure (the robots are the runner's section): field, no line
+    assert str(exc.value) == "robots: leader selection needs at least two vehicles"
 
 
 # agents ---------------------------------------------------------------------------------------

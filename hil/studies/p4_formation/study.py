@@ -1,0 +1,140 @@
+"""Paper P4 (thesis §4) as the runner sees it: fuzzy leader-follower formation of
+turn-rate-limited vehicles.
+
+Robots: one leader and followers, model ``vehicle`` (sim device ``vehicle+sim://``); initial
+states are per case (``cases.<case>.leader`` / ``followers``), not in ``robots.<name>.initial``.
+Runs: every case (``only_cases``) × its controllers. The leader's samples reach a follower as
+the bus link delivers them: ``bus.links.<link>.update_s`` is the thesis' Δt, a whole number of
+periods.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from hil.control.formation_p4 import FormationFIS, Tuning
+from hil.errors import ConfigError
+from hil.studies.base import AgentLogic, Check, RunData, RunResult, RunSpec, Setup, Study
+from hil.studies.p4_formation.agents import FollowerAgent, LeaderAgent, LeaderMotion
+from hil.studies.p4_formation.config import Case, P4FormationConfig, P4Robot
+from hil.studies.p4_formation.plots import dr_cr_plot, path_plots
+from hil.studies.p4_formation.scoring import (
+    below_max_check,
+    formation_metrics,
+    invariance_checks,
+    speed_limit_checks,
+)
+from sim_backends.base import World
+from sim_backends.vehicle import Vehicle
+
+
+def check_update_periods(setup: Setup) -> None:
+    """Every link's update time is a whole number of periods (update instants fall on ticks).
+
+    Raised from ``configure``: the bus section is the runner's, so the error names the field
+    but not its line.
+    """
+    links = {"default": setup.default_link}
+    links.update({f"{src}->{dst}": spec for (src, dst), spec in setup.links.items()})
+    for key, spec in links.items():
+        if spec.update_s == 0:
+            continue
+        ratio = spec.update_s / setup.period_s
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ConfigError(f"the update time must be a whole number of periods "
+                              f"(period_s {setup.period_s:g} s)",
+                              field=f"bus.links.{key}.update_s")
+
+
+class P4Formation(Study[P4FormationConfig]):
+    """Paper P4 formation: a leader and followers under the DR/CR/Velocity FIS."""
+
+    name = "p4_formation"
+    Config = P4FormationConfig
+    Robot = P4Robot
+
+    def __init__(self) -> None:
+        self._fis_cache: dict[tuple[str, str, str], FormationFIS] = {}
+
+    def configure(self, config: P4FormationConfig, setup: Setup) -> None:
+        super().configure(config, setup)
+        check_update_periods(setup)
+        self.leader = config.formation.leader
+        self.followers = config.formation.followers
+        self.cases: dict[str, Case] = config.run_cases()
+        self.tunings: dict[str, Tuning] = {n: t.tuning() for n, t in config.tunings.items()}
+        self.paths: dict[str, LeaderMotion] = {c: s.leader.path() for c, s in self.cases.items()}
+        self.vehicle = config.vehicle.model_dump()
+
+    def _controllers(self, case: Case) -> list[str]:
+        return list(self.config.controllers) if case.controllers is None else case.controllers
+
+    # runs and world ----------------------------------------------------------------------
+    def runs(self) -> list[RunSpec]:
+        return [RunSpec(c, k) for c, spec in self.cases.items() for k in self._controllers(spec)]
+
+    def build_world(self, run: RunSpec, rng: np.random.Generator) -> World:
+        case, path = self.cases[run.case], self.paths[run.case]
+        world = World()
+        lvx, lvy = path.velocity_m_s(0.0)
+        world.add(self.leader, Vehicle(path.x0_m, path.y0_m, lvx, lvy, **self.vehicle))
+        vx, vy = case.follower_velocity_m_s
+        for f, start in case.followers.items():
+            world.add(f, Vehicle(start.x_m, start.y_m, vx, vy, **self.vehicle))
+        return world
+
+    def initial_pose(self, robot: str) -> tuple[float, float, float]:
+        name, case = next(iter(self.cases.items()))
+        if robot == self.leader:
+            path = self.paths[name]
+            vx, vy = path.velocity_m_s(0.0)
+            return path.x0_m, path.y0_m, math.atan2(vy, vx)
+        start = case.followers[robot]
+        vx, vy = case.follower_velocity_m_s
+        return start.x_m, start.y_m, math.atan2(vy, vx)
+
+    def fis(self, case: str, controller: str, follower: str) -> FormationFIS:
+        key = (case, controller, follower)
+        if key not in self._fis_cache:
+            d = self.followers[follower]
+            tun = replace(self.tunings[self.cases[case].tuning], dr_des_m=d.dr_des_m,
+                          cr_des_m=d.cr_des_m,
+                          elastic=self.config.controllers[controller].elastic)
+            self._fis_cache[key] = FormationFIS(tun)
+        return self._fis_cache[key]
+
+    def agents(self, run: RunSpec) -> list[AgentLogic]:
+        f = self.config.formation
+        out: list[AgentLogic] = [LeaderAgent(self.leader, self.paths[run.case],
+                                             self.setup.period_s)]
+        for name in self.followers:
+            out.append(FollowerAgent(name, self.leader, self.fis(run.case, run.controller, name),
+                                     f.recompute, f.guard))
+        return out
+
+    # results -----------------------------------------------------------------------------
+    def metrics(self, data: RunData) -> dict[str, float]:
+        return formation_metrics(data, self.leader, self.followers,
+                                 self.paths.get(data.spec.case), self.setup.period_s)
+
+    def paper_values(self, run: RunSpec) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for f, p in self.config.paper.get(run.case, {}).items():
+            out[f"{f}_dr_pct"] = p.dr_pct
+            out[f"{f}_cr_pct"] = p.cr_pct
+        return out
+
+    def checks(self, results: list[RunResult]) -> list[Check]:
+        c = self.config.checks
+        return [below_max_check(results, self.followers, c.max_pct),
+                *invariance_checks(results, self.followers, c.invariant_pairs,
+                                   list(self.config.controllers), c.invariance_tol_pct),
+                *speed_limit_checks(results, self.followers,
+                                    lambda case: self.tunings[self.cases[case].tuning].v_max_m_s)]
+
+    def plots(self, data: list[RunData], folder: Path) -> list[Path]:
+        return [*path_plots(data, folder, self.leader), dr_cr_plot(data, folder, self.followers)]
