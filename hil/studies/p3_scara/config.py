@@ -190,18 +190,21 @@ def _unit(name: str) -> str:
     return next((u for suffix, u in _UNITS if name.endswith(suffix)), "")
 
 
-#: ``cases.<name>.plant``: one optional override per ``ScaraParams`` field (same names).
-PlantOverrides: type[Section] = create_model(  # type: ignore[call-overload]
-    "PlantOverrides", __base__=Section, __doc__="plant parameter overrides of a case",
-    **{f.name: (float | None, Field(None, description=f"the arm's {f.name} (default "
-                                    f"{f.default:g}, sim_backends/scara.py) [{_unit(f.name)}]"))
-       for f in dataclasses.fields(ScaraParams)})
+if TYPE_CHECKING:
+    PlantOverrides = Section
+else:  # ``cases.<name>.plant``: one optional override per ``ScaraParams`` field (same names)
+    PlantOverrides = create_model(
+        "PlantOverrides", __base__=Section, __doc__="plant parameter overrides of a case",
+        **{f.name: (float | None, Field(None, description=f"the arm's {f.name} (default "
+                                        f"{f.default:g}, sim_backends/scara.py) "
+                                        f"[{_unit(f.name)}]"))
+           for f in dataclasses.fields(ScaraParams)})
 
 
 class Case(Section):
     """``cases.<name>``: a run condition of every controller."""
 
-    plant: PlantOverrides = Field(default_factory=PlantOverrides,  # type: ignore[valid-type]
+    plant: PlantOverrides = Field(default_factory=PlantOverrides,
                                   description="plant parameters overriding ScaraParams")
 
     def overrides(self) -> dict[str, float]:
