@@ -174,19 +174,20 @@ class TuningSection(P4Section):
     e_cr_range_m: Range | None = Field(None, description="the CR error universe [min, max], "
                                        "0 inside (default: eq. 19 from cr_range_m) [m]")
     nz_fraction: float = Field(0.1, gt=0, description="NZ half-width and NS/PS centre S as a "
-                               "fraction of |desired| (eq. 17)")
+                               "fraction of |desired| (eq. 17) [1]")
     c_m: float = Field(2.0 / 3.0, gt=0, description="NM/PM centres as a fraction of the error "
-                       "range's ends")
+                       "range's ends [1]")
     c_h: float = Field(1.0, gt=0, description="NH/PH centres as a fraction of the error "
-                       "range's ends")
+                       "range's ends [1]")
     v_s_fraction: float | None = Field(None, gt=0, le=1, description="NS/PS centre of the "
                                        "velocity and speed sets as a fraction of V_max "
-                                       "(default 0.1)")
+                                       "(default 0.1) [1]")
     symmetric_velocity_ends: bool = Field(True, description="end velocity triangles centred "
                                           "on ±V_max (a fully fired PH gives V_max)")
     elastic_nz_fraction: float = Field(0.5, gt=0, description="with an elastic controller: "
-                                       "NZ ends (and NS/PS start) at this fraction of S")
-    resolution: int = Field(501, ge=11, description="points of each FIS's output universe")
+                                       "NZ ends (and NS/PS start) at this fraction of S [1]")
+    resolution: int = Field(501, ge=11, description="samples of each FIS's output "
+                            "universe [points]")
 
     @field_validator("dr_range_m", "cr_range_m")
     @classmethod

@@ -55,9 +55,9 @@ class Selection(P4Section):
     line_of_travel_deg: float = Field(45.0, description="the known direction of the "
                                       "formation's travel [deg]")
     ddof: int = Field(0, ge=0, le=1, description="σ of eqs. 7, 9 over the vehicles: 0 "
-                      "population, 1 sample")
+                      "population, 1 sample [1]")
     tie_tol: float = Field(0.01, ge=0, description="LCs within this of the largest count as "
-                           "tied (pick: the lowest index)")
+                           "tied (pick: the lowest index) [LC, 0-1]")
     decide_at: Literal["initial", "final"] = Field("initial", description="the vote compared "
                                                    "with the thesis: the first or last tick's")
     motion: Literal["turn_to_line", "hold"] = Field("turn_to_line", description=(
@@ -160,9 +160,9 @@ class Inputs(P4Section):
                                        "line of travel [deg]")
     abs_alpha_deg: Variable | None = Field(None, description="|α| [deg]")
     d_pern: Variable | None = Field(None, description="|eq. 7|: the normalised perpendicular "
-                                    "distance to the centroid line")
+                                    "distance to the centroid line [σ units]")
     d_parn: Variable | None = Field(None, description="eq. 9: the normalised parallel "
-                                    "distance along the line")
+                                    "distance along the line [σ units]")
     _order: list[str] = PrivateAttr(default_factory=list)
 
     @model_validator(mode="wrap")
@@ -212,9 +212,10 @@ class FISSection(P4Section):
     weighted: bool = Field(True, description="LC scaled by the parallel-rank weight w_par "
                            "(eq. 5)")
     defuzz: Defuzz = Field("mom", description="defuzzification of the LC output")
-    resolution: int = Field(1001, ge=11, description="points of the output universe")
+    resolution: int = Field(1001, ge=11, description="samples of the output universe "
+                            "[points]")
     inputs: Inputs = Field(description="the inputs by name, in the order the rules use")
-    output: Variable = Field(description="the leader capability LC")
+    output: Variable = Field(description="the leader capability LC [0-1]")
     rules: list[list[str]] = Field(description="a set name or '-' (don't care) per input, "
                                    "then the output set")
 
