@@ -21,8 +21,10 @@ robots:                 # robot name: marker id (or {id:, size_m:, height_m:}); 
   F3: 3
   L: 4
 camera: camera.example.yaml   # intrinsics (ROS camera_info); `hil calibrate intrinsics`
-# table_frame: table.yaml     # fixed camera: `hil calibrate arena IMAGE --arena ...` writes it;
-#                             # without it the frame is solved from the corner markers each frame
+# table_frame: table.yaml     # fixed camera: default arena.example.table.yaml beside this file,
+#                             # where `hil calibrate arena IMAGE --arena ...` writes it; a named
+#                             # file must exist; without one (or with null) the frame is solved
+#                             # from the corner markers each frame
 tracker:
   stale_after_s: 0.15   # not measured for longer: pose marked stale (one missed frame at 10 Hz
                         # is a prediction, two are stale); every pose also says measured, age_s

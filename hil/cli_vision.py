@@ -53,6 +53,8 @@ def register(subparsers: Any) -> None:
     mk.add_argument("--dictionary", default="DICT_4X4_50")
     mk.add_argument("--ids", help="ids to print without an arena, e.g. 0-3,10")
     mk.add_argument("--size-m", type=float, default=0.05, help="marker side without an arena")
+    mk.add_argument("--paper", default="A4",
+                    help="A4, A3, A5, Letter, Legal or WIDTHxHEIGHT in mm (default A4)")
     mk.add_argument("-o", "--output", default="markers.pdf", help="PDF (a PNG per page beside)")
     mk.set_defaults(func=_cmd_markers)
 
@@ -62,7 +64,12 @@ def register(subparsers: Any) -> None:
     bd.add_argument("--marker-m", type=float, default=0.022)
     bd.add_argument("--dictionary", default="DICT_5X5_100")
     bd.add_argument("--legacy", action="store_true")
-    bd.add_argument("-o", "--output", default="board.pdf")
+    bd.add_argument("--paper", default="A4",
+                    help="A4, A3, A5, Letter, Legal or WIDTHxHEIGHT in mm (default A4; turned "
+                         "landscape when the board fits only so)")
+    bd.add_argument("--inverted", action="store_true",
+                    help="white on black (detect with detectInvertedMarker)")
+    bd.add_argument("-o", "--output", default="board.pdf", help="vector PDF (a PNG preview beside)")
     bd.set_defaults(func=_cmd_board)
 
     tr = subparsers.add_parser("track", help="track the robots' markers in a camera or file")
@@ -197,9 +204,23 @@ def _cmd_markers(args: argparse.Namespace) -> int:
         if bad:
             raise HilError(f"--ids: {bad} not in {dictionary} (0..{n - 1})")
         items = [MarkerItem(i, args.size_m, f"id {i}") for i in ids]
-    for path in marker_sheet(dictionary, items, args.output):
+    paper, page = _paper(args.paper)
+    try:
+        written = marker_sheet(dictionary, items, args.output, page, paper)
+    except ValueError as exc:
+        raise HilError(f"--paper: {exc}") from None
+    for path in written:
         print(f"wrote {path}")
     return 0
+
+
+def _paper(text: str) -> tuple[str, tuple[float, float]]:
+    from vision.printables import parse_paper
+
+    try:
+        return parse_paper(text)
+    except ValueError as exc:
+        raise HilError(f"--paper: {exc}") from None
 
 
 def _cmd_board(args: argparse.Namespace) -> int:
@@ -211,7 +232,12 @@ def _cmd_board(args: argparse.Namespace) -> int:
         raise HilError(f"--dictionary: unknown '{args.dictionary}'")
     board = charuco_board(parse_squares(args.squares), args.square_m, args.marker_m,
                           args.dictionary, args.legacy)
-    for path in board_sheet(board, args.dictionary, args.output):
+    paper, page = _paper(args.paper)
+    try:
+        written = board_sheet(board, args.dictionary, args.output, page, paper, args.inverted)
+    except ValueError as exc:
+        raise HilError(f"--paper: {exc}") from None
+    for path in written:
         print(f"wrote {path}")
     return 0
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 from hil.cli import main
@@ -31,25 +33,95 @@ def write_arena(folder: Path, camera: str | None = "camera.yaml") -> Path:
     return path
 
 
-def test_board_and_markers_sheets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def _pdf_pages(path: Path) -> tuple[list[list[float]], bytes]:
+    """The MediaBoxes [pt] of a PDF and its decompressed content streams."""
+    import zlib
+
+    raw = path.read_bytes()
+    boxes = [[float(v) for v in m.group(1).split()]
+             for m in re.finditer(rb"/MediaBox\s*\[([^\]]*)\]", raw)]
+    streams = b""
+    for m in re.finditer(rb"stream\r?\n(.*?)endstream", raw, re.S):
+        try:
+            streams += zlib.decompress(m.group(1))
+        except zlib.error:
+            streams += m.group(1)
+    return boxes, streams
+
+
+def test_board_sheet_is_vector_on_the_paper(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["board", "--squares", "7x5", "--square-m", "0.03", "--marker-m", "0.022",
-                 "-o", str(tmp_path / "board.pdf")]) == 0
+                 "--paper", "A4", "-o", str(tmp_path / "board.pdf")]) == 0
+    boxes, streams = _pdf_pages(tmp_path / "board.pdf")
+    # A4 turned landscape (the 210 x 150 mm board needs 230 mm across with margins)
+    assert boxes == [[0.0, 0.0, pytest.approx(297 / 25.4 * 72), pytest.approx(210 / 25.4 * 72)]]
+    raw = (tmp_path / "board.pdf").read_bytes()
+    assert b"/Subtype /Image" not in raw  # no raster
+    assert streams.count(b"h\n\nf") > 100  # filled closed paths: the squares and modules
     png = cv2.imread(str(tmp_path / "board.png"), cv2.IMREAD_GRAYSCALE)
-    assert png is not None
-    # page = board (210 x 150 mm) + margins (40 mm, 52 mm) at 300 dpi
-    assert png.shape[1] == pytest.approx((210 + 40) / 25.4 * 300, abs=2)
-    assert (tmp_path / "board.pdf").read_bytes().startswith(b"%PDF")
+    assert png is not None and png.shape[1] == pytest.approx(297 / 25.4 * 300, abs=2)
+    # true size: the 22 mm markers measure 22 mm on the 300-dpi preview
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_100))
+    corners, ids, _ = det.detectMarkers(png)
+    assert sorted(np.asarray(ids).reshape(-1)) == list(range(17))
+    sides = [np.linalg.norm(np.diff(c.reshape(4, 2), axis=0, append=c.reshape(4, 2)[:1]),
+                            axis=1).mean() for c in corners]
+    assert float(np.mean(sides)) * 25.4 / 300 == pytest.approx(22.0, abs=0.1)
+    assert "wrote" in capsys.readouterr().out
+
+    # inverted: white on black, found only by detectInvertedMarker
+    assert main(["board", "--inverted", "--paper", "Letter", "-o", str(tmp_path / "inv.pdf")]) == 0
+    inv = cv2.imread(str(tmp_path / "inv.png"), cv2.IMREAD_GRAYSCALE)
+    assert inv is not None
+    _, ids, _ = det.detectMarkers(inv)
+    assert ids is None or len(ids) < 3
+    params = cv2.aruco.DetectorParameters()
+    params.detectInvertedMarker = True
+    inv_det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_5X5_100),
+                                      params)
+    _, ids, _ = inv_det.detectMarkers(inv)
+    assert sorted(np.asarray(ids).reshape(-1)) == list(range(17))
+
+
+def test_board_that_does_not_fit_is_an_error_naming_sizes(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["board", "--squares", "5x7", "--square-m", "0.04", "--marker-m", "0.03",
+                 "--paper", "A4", "-o", str(tmp_path / "b.pdf")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0
+    assert "board 200 x 280 mm" in err and "A4 (210 x 297 mm" in err
+    assert not (tmp_path / "b.pdf").exists()
+    assert main(["board", "--squares", "5x7", "--square-m", "0.04", "--marker-m", "0.03",
+                 "--paper", "A3", "-o", str(tmp_path / "b.pdf")]) == 0
+    assert main(["board", "--paper", "B5", "-o", str(tmp_path / "c.pdf")]) == 2
+    assert "--paper: paper 'B5' is not one of" in capsys.readouterr().err
+
+
+def test_marker_sheet_is_vector_and_true_size(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
     arena = write_arena(tmp_path)
-    assert main(["markers", "--arena", str(arena), "-o", str(tmp_path / "m.pdf")]) == 0
+    assert main(["markers", "--arena", str(arena), "--paper", "200x250",
+                 "-o", str(tmp_path / "m.pdf")]) == 0
+    boxes, _ = _pdf_pages(tmp_path / "m.pdf")
+    assert boxes and all(b[2:] == [pytest.approx(200 / 25.4 * 72), pytest.approx(250 / 25.4 * 72)]
+                         for b in boxes)
+    assert b"/Subtype /Image" not in (tmp_path / "m.pdf").read_bytes()
     det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
-    found = []
+    found, sides = [], {}
     for page in sorted(tmp_path.glob("m*.png")):
         img = cv2.imread(str(page), cv2.IMREAD_GRAYSCALE)
         assert img is not None
-        _, ids, _ = det.detectMarkers(img)
-        found += [int(i) for i in ids.reshape(-1)]
+        corners, ids, _ = det.detectMarkers(img)
+        for c, i in zip(corners, np.asarray(ids).reshape(-1), strict=True):
+            found.append(int(i))
+            q = c.reshape(4, 2)
+            sides[int(i)] = np.linalg.norm(q - np.roll(q, -1, axis=0), axis=1).mean() * 25.4 / 300
     assert sorted(found) == [0, 1, 2, 3, *range(10, 18)]
-    assert "wrote" in capsys.readouterr().out
+    assert sides[0] == pytest.approx(60.0, abs=0.15)  # corner markers 6 cm
+    assert sides[10] == pytest.approx(50.0, abs=0.15)  # robot markers 5 cm
+    assert main(["markers", "--ids", "0", "--size-m", "0.3", "-o", str(tmp_path / "x.pdf")]) == 2
+    assert "marker 0 of 300 mm" in capsys.readouterr().err
 
 
 def test_calibrate_intrinsics_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
