@@ -1,25 +1,74 @@
 """The Zenoh bus: each robot's state every period, under a per-run key prefix.
 
 Keys: ``<prefix>/state/<robot>``, ``<prefix>/aux/<robot>`` (phase-1 messages of coupled
-controllers), ``<prefix>/cmd/<robot>``, ``<prefix>/event``. Payloads are JSON objects carrying
-``robot``, ``tick`` and ``t_s`` beside the quantities (Python floats round-trip exactly in JSON,
-so the bus does not perturb a seeded run).
+controllers), ``<prefix>/cmd/<robot>``, ``<prefix>/event``, ``<prefix>/link_stats/<robot>``.
+Payloads are JSON objects carrying ``robot``, ``tick`` and ``t_s`` beside the quantities
+(Python floats round-trip exactly in JSON, so the bus does not perturb a seeded run).
 
 Each agent has its own session and subscribes only to the robots it reads. What it *receives*
 goes through a per-link schedule kept by the run's clock (delay, jitter, drop), so P2's τ and
 P4's random update times are delivered by the bus, never faked inside a controller.
 Callbacks run on Zenoh's threads: they only append to a buffer under a lock and notify.
+
+A closed bus
+------------
+Every run makes its own credentials; nothing without them joins. What Zenoh 1.10 enforces was
+tried on loopback (tests/test_bus_security.py):
+
+* The runner's session is a Zenoh *router* listening on the run's endpoint; every other session
+  of the run (agents, the recorder) is a *client* of it. Each client authenticates with
+  user/password (``transport/auth/usrpwd``); the router holds the dictionary (a ``user:password``
+  file written 0600 into a private 0700 temp dir, deleted once the router has read it and again
+  on close). A session without the run's credentials, or with a wrong password, does not join:
+  ``zenoh.open`` of a client fails, a peer stays alone.
+* The router applies an ``access_control`` list, default deny. Zenoh knows a remote's user name
+  only on the *accepting* side of a link (a connecting peer cannot tell who it connected to, so
+  in peer mode with gossip an ACL by user name cannot hold; hence router + clients). The router
+  lets the *recorder* user subscribe to ``<prefix>/**`` and put nothing; the *agent* user
+  subscribe to ``<prefix>/state/*`` and ``<prefix>/aux/*`` and put only ``<prefix>/aux/*``.
+  States, commands, events and link statistics are put by the router's own session only.
+* Robot names are not known when the router opens, and an ACL cannot change at run time, so
+  "an agent publishes only its own robot's aux" is enforced in the receiving port: every sample
+  carries an HMAC-SHA256 (per-run key, per publisher: ``runner`` for states, ``agent_<robot>`` for
+  ``aux/<robot>``) in its Zenoh attachment. ``AgentPort`` drops a sample whose signature is
+  missing or wrong, a sample that is not JSON, and a sample whose tick is ahead of the tick the
+  run's clock allows; each is counted and kept for ``AgentPort.drain_rejections()``.
+
+Several hosts: mutual TLS from the lab file
+-------------------------------------------
+A lab whose bus spans hosts names its certificates in the lab file; they reach every session of
+the run (the router and its clients) and combine with the per-run user/password::
+
+    bus:
+      listen: ["tls/lab-pc.local:7447"]        # a name (or IP) the listen certificate carries
+      zenoh:
+        transport/link/tls/root_ca_certificate: '"/etc/hil/ca.pem"'
+        transport/link/tls/listen_certificate: '"/etc/hil/lab-pc.pem"'
+        transport/link/tls/listen_private_key: '"/etc/hil/lab-pc.key"'
+        transport/link/tls/connect_certificate: '"/etc/hil/client.pem"'
+        transport/link/tls/connect_private_key: '"/etc/hil/client.key"'
+        transport/link/tls/enable_mtls: "true"
+
+Values are JSON5 text (strings in inner quotes). The run's ``transport/auth/usrpwd`` and
+``access_control`` are set after the lab's settings and replace any the lab gives.
 """
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
+import os
+import secrets
+import shutil
 import socket
+import tempfile
 import threading
 import zlib
 from collections import deque
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,6 +77,13 @@ import zenoh
 from hil.errors import HilError
 
 Message = dict[str, Any]
+
+#: Identity that signs what the runner's own session puts (states, commands, events, stats).
+RUNNER = "runner"
+#: Kept rejection details per port (beyond, only counted).
+MAX_REJECTION_DETAILS = 256
+#: Samples of the next tick held per source before the run reaches it.
+MAX_HELD_PER_SOURCE = 8
 
 
 def free_port() -> int:
@@ -38,19 +94,106 @@ def free_port() -> int:
         return port
 
 
+@dataclass(frozen=True)
+class RunAuth:
+    """One run's secrets: Zenoh logins by role and the key its samples are signed with."""
+
+    logins: Mapping[str, tuple[str, str]]  # role (agent, recorder) → (user, password)
+    secret: bytes
+
+    @classmethod
+    def generate(cls) -> RunAuth:
+        logins = {role: (f"hil-{role}-{secrets.token_hex(4)}", secrets.token_urlsafe(24))
+                  for role in ("agent", "recorder")}
+        return cls(logins=logins, secret=secrets.token_bytes(32))
+
+    def signing_key(self, identity: str) -> bytes:
+        return hmac.new(self.secret, identity.encode(), hashlib.sha256).digest()
+
+    def sign(self, identity: str, key_expr: str, payload: bytes) -> bytes:
+        mac = hmac.new(self.signing_key(identity), key_expr.encode() + b"\0" + payload,
+                       hashlib.sha256)
+        return mac.digest()[:16]
+
+    def valid(self, identity: str, key_expr: str, payload: bytes,
+              attachment: bytes | None) -> bool:
+        if attachment is None:
+            return False
+        return hmac.compare_digest(attachment, self.sign(identity, key_expr, payload))
+
+
 @dataclass
 class BusEndpoints:
-    """Where sessions listen and connect. Defaults: loopback only, multicast scouting off."""
+    """Where sessions listen and connect, and (given by ``RunBus``) the run's credentials.
+
+    Defaults: loopback only, multicast scouting off, peer mode, no authentication. The lab file
+    gives ``listen``, ``connect``, ``multicast_scouting`` and ``extra_json5``; the rest is filled
+    in by ``RunBus.peer_endpoints()`` and ``for_user``.
+    """
 
     listen: list[str] = field(default_factory=list)
     connect: list[str] = field(default_factory=list)
     multicast_scouting: bool = False
     extra_json5: dict[str, str] = field(default_factory=dict)
+    mode: str = "peer"
+    #: The Zenoh login of this session, if the run has credentials.
+    user: str | None = None
+    password: str | None = field(default=None, repr=False)
+    #: Who this session signs as (``runner``, ``recorder``, ``agent_<robot>``).
+    identity: str | None = None
+    auth: RunAuth | None = field(default=None, repr=False)
+    #: The router's side of authentication and access control (RunBus's own session only).
+    dictionary_file: str | None = None
+    access_control: dict[str, Any] | None = field(default=None, repr=False)
+
+    def for_user(self, identity: str) -> BusEndpoints:
+        """These endpoints for a session signing as ``identity`` (``agent_F1``, ``recorder``):
+        it logs in with its role's Zenoh user (agents share one: the ACL cannot know robot
+        names when the router opens) and signs its samples with its own key."""
+        if self.auth is None:
+            return replace(self, identity=identity)
+        role = "agent" if identity.startswith("agent_") else identity
+        if role not in self.auth.logins:
+            raise HilError(f"bus: no login for '{identity}' on this run")
+        user, password = self.auth.logins[role]
+        return replace(self, user=user, password=password, identity=identity)
+
+    def sign(self, key_expr: str, payload: bytes) -> bytes | None:
+        """The attachment for a sample this session puts (None without run credentials)."""
+        if self.auth is None or self.identity is None:
+            return None
+        return self.auth.sign(self.identity, key_expr, payload)
+
+
+def expected_publisher(prefix: str, key_expr: str) -> str | None:
+    """Who may publish ``key_expr`` of the run: the runner, ``agent_<robot>``, or None."""
+    rest = key_expr[len(prefix) + 1:] if key_expr.startswith(prefix + "/") else None
+    if rest is None:
+        return None
+    kind, _, robot = rest.partition("/")
+    if kind == "aux" and robot and "/" not in robot:
+        return f"agent_{robot}"
+    if kind in ("state", "cmd", "event", "link_stats"):
+        return RUNNER
+    return None
+
+
+def check_sample(endpoints: BusEndpoints, prefix: str, key_expr: str, payload: bytes,
+                 attachment: bytes | None) -> str | None:
+    """Why a received sample is not the run's (``None`` when it is, or the run is open)."""
+    if endpoints.auth is None:
+        return None
+    who = expected_publisher(prefix, key_expr)
+    if who is None:
+        return f"{key_expr}: not a key of this run"
+    if not endpoints.auth.valid(who, key_expr, payload, attachment):
+        return f"{key_expr}: not signed by {who}" + (" (no signature)" if attachment is None
+                                                      else "")
+    return None
 
 
 def zenoh_config(endpoints: BusEndpoints) -> zenoh.Config:
     conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled",
                       "true" if endpoints.multicast_scouting else "false")
     conf.insert_json5("listen/endpoints", json.dumps(endpoints.listen))
@@ -59,7 +202,42 @@ def zenoh_config(endpoints: BusEndpoints) -> zenoh.Config:
     conf.insert_json5("scouting/delay", "0")
     for key, value in endpoints.extra_json5.items():
         conf.insert_json5(key, value)
+    # the run's mode, login and ACL come last: a lab setting cannot open a closed bus
+    conf.insert_json5("mode", json.dumps(endpoints.mode))
+    usrpwd: dict[str, str] = {}
+    if endpoints.user is not None and endpoints.password is not None:
+        usrpwd.update(user=endpoints.user, password=endpoints.password)
+    if endpoints.dictionary_file is not None:
+        usrpwd["dictionary_file"] = endpoints.dictionary_file
+    if usrpwd:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
+    if endpoints.access_control is not None:
+        conf.insert_json5("access_control", json.dumps(endpoints.access_control))
     return conf
+
+
+def run_access_control(prefix: str, auth: RunAuth) -> dict[str, Any]:
+    """The router's ACL: default deny; agents put only aux, the recorder only subscribes."""
+    p = prefix
+    agent_user, recorder_user = auth.logins["agent"][0], auth.logins["recorder"][0]
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": [
+            {"id": "agent_put", "permission": "allow", "messages": ["put"],
+             "flows": ["ingress"], "key_exprs": [f"{p}/aux/*"]},
+            {"id": "agent_sub", "permission": "allow", "messages": ["declare_subscriber"],
+             "flows": ["ingress"], "key_exprs": [f"{p}/state/*", f"{p}/aux/*"]},
+            {"id": "recorder_sub", "permission": "allow", "messages": ["declare_subscriber"],
+             "flows": ["ingress"], "key_exprs": [f"{p}/**"]},
+            {"id": "deliver", "permission": "allow", "messages": ["put", "declare_subscriber"],
+             "flows": ["egress"], "key_exprs": [f"{p}/**"]},
+        ],
+        "subjects": [{"id": "agents", "usernames": [agent_user]},
+                     {"id": "recorder", "usernames": [recorder_user]}],
+        "policies": [{"rules": ["agent_put", "agent_sub", "deliver"], "subjects": ["agents"]},
+                     {"rules": ["recorder_sub", "deliver"], "subjects": ["recorder"]}],
+    }
 
 
 def _host_of(endpoint: str) -> str:
@@ -69,6 +247,14 @@ def _host_of(endpoint: str) -> str:
     return "127.0.0.1" if host in ("", "0.0.0.0", "[::]") else host
 
 
+def _connectable(endpoint: str) -> str:
+    """A listen endpoint as a client connects to it (an unspecified host → loopback)."""
+    proto, _, rest = endpoint.partition("/")
+    hostport = rest.split("#", 1)[0]
+    port = hostport.rsplit(":", 1)[-1]
+    return f"{proto}/{_host_of(endpoint)}:{port}"
+
+
 def encode(msg: Mapping[str, Any]) -> bytes:
     return json.dumps(msg, separators=(",", ":"), allow_nan=True).encode()
 
@@ -76,8 +262,6 @@ def encode(msg: Mapping[str, Any]) -> bytes:
 def decode(payload: bytes) -> Message:
     msg: Message = json.loads(payload)
     return msg
-
-
 class LinkSchedule:
     """Delivery of one directed link (src → dst): when each received sample becomes visible.
 
@@ -147,19 +331,87 @@ class LinkSchedule:
         return self._pending[0][1] if self._pending else None
 
 
+class Rejections:
+    """Samples a port dropped, by kind, with their details kept for the run's events."""
+
+    def __init__(self) -> None:
+        self.counts: dict[str, int] = {}
+        self._pending: list[tuple[str, str]] = []
+        self._untold = 0
+
+    def add(self, kind: str, detail: str) -> None:  # called under the inbox's lock
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        if len(self._pending) < MAX_REJECTION_DETAILS:
+            self._pending.append((kind, detail))
+        else:
+            self._untold += 1
+
+    def drain(self) -> list[tuple[str, str]]:
+        out, self._pending = self._pending, []
+        if self._untold:
+            out.append(("bus_rejected", f"{self._untold} more samples rejected"))
+            self._untold = 0
+        return out
+
+
+Guard = Callable[[str, bytes, bytes | None], str | None]
+
+
 class Inbox:
-    """Samples of one kind (state or aux) from several sources, through their link schedules."""
+    """Samples of one kind (state or aux) from several sources, through their link schedules.
 
-    def __init__(self, schedules: Mapping[str, LinkSchedule]) -> None:
+    A sample is taken only if ``guard`` accepts it (the run's signature) and its tick is within
+    the window the clock allows: at most the tick last waited for. A sample of the next tick
+    (published before its wait began) is held until then; one further ahead is dropped.
+    """
+
+    def __init__(self, schedules: Mapping[str, LinkSchedule], *, guard: Guard | None = None,
+                 rejections: Rejections | None = None, lock: threading.Lock | None = None,
+                 ) -> None:
         self.schedules = dict(schedules)
-        self._cond = threading.Condition()
+        self._cond = threading.Condition(lock or threading.Lock())
         self._hello: set[str] = set()
+        self._guard = guard
+        self.rejections = rejections if rejections is not None else Rejections()
+        self._window = -1  # the tick last waited for
+        self._held: dict[str, list[Message]] = {s: [] for s in self.schedules}
 
-    def on_sample(self, src: str, payload: bytes) -> None:
-        msg = decode(payload)  # decode on the Zenoh thread: cheap and keeps the lock short
+    def on_sample(self, src: str, payload: bytes, key_expr: str = "",
+                  attachment: bytes | None = None) -> None:
+        why = self._guard(key_expr, payload, attachment) if self._guard is not None else None
+        msg: Message | None = None
+        tick = -1
+        if why is None:
+            try:  # decode on the Zenoh thread: cheap and keeps the lock short
+                msg = decode(payload)
+                if not isinstance(msg, dict):
+                    raise ValueError("not a JSON object")
+                tick = msg.get("tick", -1)
+                if isinstance(tick, bool) or not isinstance(tick, int):
+                    raise ValueError(f"tick {tick!r} is not an integer")
+                if not msg.get("hello"):
+                    float(msg["t_s"])
+            except (ValueError, KeyError, TypeError) as exc:
+                why = f"{key_expr or src}: bad sample ({str(exc)[:80]})"
+                kind = "bus_bad_sample"
+        else:
+            kind = "bus_unknown_publisher"
         with self._cond:
-            if msg.get("hello"):
+            if why is not None or msg is None:
+                self.rejections.add(kind, why or "")
+            elif msg.get("hello"):
                 self._hello.add(src)  # join handshake, not a sample
+            elif tick > self._window + 1:
+                self.rejections.add("bus_tick_window", f"{src}: tick {tick} is ahead of the "
+                                    f"run's clock (tick {self._window + 1} at most)")
+            elif tick == self._window + 1:
+                held = self._held[src]
+                if len(held) >= MAX_HELD_PER_SOURCE:
+                    self.rejections.add("bus_tick_window",
+                                        f"{src}: more than {MAX_HELD_PER_SOURCE} samples "
+                                        f"of tick {tick} before the run reached it")
+                else:
+                    held.append(msg)
             else:
                 self.schedules[src].push(msg)
             self._cond.notify_all()
@@ -169,12 +421,22 @@ class Inbox:
         with self._cond:
             return self._hello >= set(self.schedules)
 
+    def _open_window(self, tick: int) -> None:
+        if tick <= self._window:
+            return
+        self._window = tick
+        for src, held in self._held.items():
+            for msg in held:
+                self.schedules[src].push(msg)
+            held.clear()
+
     def wait_tick(self, tick: int, timeout_s: float | None) -> list[str]:
         """Block until every source has *received* ``tick`` (lockstep); return the late ones."""
         def missing() -> list[str]:
             return [s for s, sch in self.schedules.items() if sch.last_tick < tick]
 
         with self._cond:
+            self._open_window(tick)
             self._cond.wait_for(lambda: not missing(), timeout=timeout_s)
             return missing()
 
@@ -189,27 +451,56 @@ class Inbox:
 
 
 class RunBus:
-    """The bus of one run: the runner's listening session, publishers, and the recorder tap."""
+    """The bus of one run: the runner's session (a router when the run has credentials, the
+    default), its publishers, and the endpoints for the run's other sessions."""
 
-    def __init__(self, prefix: str, endpoints: BusEndpoints | None = None) -> None:
+    def __init__(self, prefix: str, endpoints: BusEndpoints | None = None, *,
+                 closed: bool = True) -> None:
         self.prefix = prefix.rstrip("/")
-        if endpoints is None:
+        if endpoints is None or not endpoints.listen:
             port = free_port()
-            endpoints = BusEndpoints(listen=[f"tcp/127.0.0.1:{port}"])
-        self.endpoints = endpoints
-        self.session = zenoh.open(zenoh_config(endpoints))
-        self._publishers: dict[str, Any] = {}
+            endpoints = replace(endpoints or BusEndpoints(),
+                                listen=[f"tcp/127.0.0.1:{port}"])
+        self.auth: RunAuth | None = RunAuth.generate() if closed else None
+        self._dir: str | None = None
         self._closed = False
+        if self.auth is not None:
+            self._dir = tempfile.mkdtemp(prefix="hil-bus-")  # 0700
+            dictionary = Path(self._dir) / "users"
+            fd = os.open(dictionary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.writelines(f"{u}:{pw}\n" for u, pw in self.auth.logins.values())
+            endpoints = replace(endpoints, mode="router", dictionary_file=str(dictionary),
+                                access_control=run_access_control(self.prefix, self.auth),
+                                auth=self.auth, identity=RUNNER)
+        self.endpoints = endpoints
+        try:
+            self.session = zenoh.open(zenoh_config(endpoints))
+        finally:
+            self._remove_dictionary()  # read at open; no need to leave it on disk
+        self._publishers: dict[str, Any] = {}
+
+    def _remove_dictionary(self) -> None:
+        if self._dir is not None:
+            shutil.rmtree(self._dir, ignore_errors=True)
+            self._dir = None
 
     def peer_endpoints(self) -> BusEndpoints:
-        """Endpoints for another session (agent, recorder) to join this run's bus."""
-        connect = [e for e in self.endpoints.listen] + list(self.endpoints.connect)
-        # zenoh peers do not forward for each other: each session listens too (ephemeral port on
-        # the run's host) so that gossip connects agents, recorder and runner directly
-        host = _host_of(self.endpoints.listen[0]) if self.endpoints.listen else "127.0.0.1"
-        return BusEndpoints(listen=[f"tcp/{host}:0"], connect=connect,
-                            multicast_scouting=self.endpoints.multicast_scouting,
-                            extra_json5=self.endpoints.extra_json5)
+        """Endpoints for another session (agent, recorder) to join this run's bus: a client of
+        the run's router with the recorder's login (``for_user`` gives an agent's)."""
+        connect = [_connectable(e) for e in self.endpoints.listen]
+        if self.auth is None:
+            # zenoh peers do not forward for each other: each session listens too (ephemeral
+            # port on the run's host) so that gossip connects agents, recorder and runner
+            host = _host_of(self.endpoints.listen[0])
+            return BusEndpoints(listen=[f"tcp/{host}:0"],
+                                connect=connect + list(self.endpoints.connect),
+                                multicast_scouting=self.endpoints.multicast_scouting,
+                                extra_json5=dict(self.endpoints.extra_json5))
+        base = BusEndpoints(listen=[], connect=connect, multicast_scouting=False,
+                            extra_json5=dict(self.endpoints.extra_json5), mode="client",
+                            auth=self.auth)
+        return base.for_user("recorder")
 
     def key(self, kind: str, robot: str | None = None) -> str:
         return f"{self.prefix}/{kind}" + (f"/{robot}" if robot else "")
@@ -224,15 +515,24 @@ class RunBus:
         return pub
 
     def put(self, key: str, msg: Mapping[str, Any]) -> None:
-        self.publisher(key).put(encode(msg))
+        payload = encode(msg)
+        self.publisher(key).put(payload, attachment=self.endpoints.sign(key, payload))
+
+    def check(self, sample: zenoh.Sample) -> str | None:
+        """Why ``sample`` is not one of this run's (None when it is): for the recorder's tap."""
+        return check_sample(self.endpoints, self.prefix, str(sample.key_expr),
+                            sample.payload.to_bytes(), _attachment(sample))
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        for pub in self._publishers.values():
-            pub.undeclare()
-        self.session.close()
+        try:
+            for pub in self._publishers.values():
+                pub.undeclare()
+            self.session.close()
+        finally:
+            self._remove_dictionary()
 
     def __enter__(self) -> RunBus:
         return self
@@ -242,33 +542,64 @@ class RunBus:
 
 
 class AgentPort:
-    """One agent's bus connection: its own session, subscribed only to the robots it reads."""
+    """One agent's bus connection: its own session, subscribed only to the robots it reads.
+
+    With the run's credentials it logs in as ``agent_<robot>``, signs its aux samples, and keeps
+    only samples signed by their publisher and within the clock's tick window; the others are
+    counted in ``rejected`` and returned once by ``drain_rejections()``.
+    """
 
     def __init__(self, robot: str, endpoints: BusEndpoints, prefix: str, *,
                  state_inputs: Iterable[str], aux_inputs: Iterable[str] = (),
                  links: Mapping[str, Mapping[str, float]] | None = None, seed: int = 0) -> None:
         self.robot = robot
-        self.prefix = prefix
+        self.prefix = prefix.rstrip("/")
+        self.endpoints = endpoints.for_user(f"agent_{robot}")
         links = links or {}
-        self.session = zenoh.open(zenoh_config(endpoints))
-        self._subs: list[Any] = []
+        self._rejections = Rejections()
+        lock = threading.Lock()  # one lock for both inboxes: rejections are shared
+
+        def guard(key_expr: str, payload: bytes, attachment: bytes | None) -> str | None:
+            return check_sample(self.endpoints, self.prefix, key_expr, payload, attachment)
 
         def schedules(srcs: Iterable[str]) -> dict[str, LinkSchedule]:
             return {s: LinkSchedule(s, robot, seed=seed, **dict(links.get(s, {})))
                     for s in srcs}
 
-        self.states = Inbox(schedules(state_inputs))
+        self.states = Inbox(schedules(state_inputs), guard=guard, rejections=self._rejections,
+                            lock=lock)
         # aux messages belong to the same tick: they take the link's drop but no delay
-        self.aux = Inbox({s: LinkSchedule(s, robot, seed=seed) for s in aux_inputs})
-        for kind, inbox in (("state", self.states), ("aux", self.aux)):
-            for src in inbox.schedules:
-                self._subs.append(self.session.declare_subscriber(
-                    f"{prefix}/{kind}/{src}", _bind(inbox, src)))
-        self._pub_aux = self.session.declare_publisher(
-            f"{prefix}/aux/{robot}", congestion_control=zenoh.CongestionControl.BLOCK)
+        self.aux = Inbox({s: LinkSchedule(s, robot, seed=seed) for s in aux_inputs},
+                         guard=guard, rejections=self._rejections, lock=lock)
+        self._lock = lock
+        self.session = zenoh.open(zenoh_config(self.endpoints))
+        self._subs: list[Any] = []
+        try:
+            for kind, inbox in (("state", self.states), ("aux", self.aux)):
+                for src in inbox.schedules:
+                    self._subs.append(self.session.declare_subscriber(
+                        f"{self.prefix}/{kind}/{src}", _bind(inbox, src)))
+            self._aux_key = f"{self.prefix}/aux/{robot}"
+            self._pub_aux = self.session.declare_publisher(
+                self._aux_key, congestion_control=zenoh.CongestionControl.BLOCK)
+        except BaseException:
+            self.session.close()
+            raise
+
+    @property
+    def rejected(self) -> dict[str, int]:
+        """Samples dropped so far, by kind (bus_unknown_publisher, bus_tick_window, …)."""
+        with self._lock:
+            return dict(self._rejections.counts)
+
+    def drain_rejections(self) -> list[tuple[str, str]]:
+        """Samples dropped since the last call, as (event kind, detail), in arrival order."""
+        with self._lock:
+            return self._rejections.drain()
 
     def publish_aux(self, msg: Mapping[str, Any]) -> None:
-        self._pub_aux.put(encode(msg))
+        payload = encode(msg)
+        self._pub_aux.put(payload, attachment=self.endpoints.sign(self._aux_key, payload))
 
     def close(self) -> None:
         for sub in self._subs:
@@ -277,9 +608,15 @@ class AgentPort:
         self.session.close()
 
 
+def _attachment(sample: zenoh.Sample) -> bytes | None:
+    att = sample.attachment
+    return None if att is None else att.to_bytes()
+
+
 def _bind(inbox: Inbox, src: str) -> Any:
     def callback(sample: zenoh.Sample) -> None:
-        inbox.on_sample(src, sample.payload.to_bytes())
+        inbox.on_sample(src, sample.payload.to_bytes(), str(sample.key_expr),
+                        _attachment(sample))
     return callback
 
 
