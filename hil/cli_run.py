@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from hil.errors import HilError
 from hil.experiment import load_experiment
 from hil.report import format_report, make_plots, regenerate
 from hil.runner import Runner, RunOptions
@@ -27,7 +28,9 @@ def register(sub: Any) -> None:
     run.add_argument("--out", type=Path,
                      help="result folder (default results/<experiment>; with several "
                           "experiments, OUT/<experiment>)")
-    run.add_argument("--seed", type=int, help="override the experiment's seed")
+    run.add_argument("--seed", type=_seed, help="override the experiment's seed (an integer >= 0)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace an earlier result in the output folder (otherwise refused)")
     run.add_argument("--realtime", action="store_true",
                      help="pace the simulated backend by the wall clock, as the lab runs")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
@@ -50,8 +53,24 @@ def _exit_code(summary: dict[str, Any]) -> int:
     return 0 if all(c["passed"] for c in summary["checks"]) else 1
 
 
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if not 0 <= value < 2 ** 63:
+        raise argparse.ArgumentTypeError(f"{value} is not in 0 … 2**63 - 1")
+    return value
+
+
 def _run(args: argparse.Namespace) -> int:
     experiments = [load_experiment(path) for path in args.experiments]  # all valid, or none run
+    seen: dict[str, Path] = {}
+    for exp, path in zip(experiments, args.experiments, strict=True):
+        if exp.name in seen:
+            raise HilError(f"{path}: experiment '{exp.name}' is also {seen[exp.name]}: each "
+                           "experiment of one command needs its own name (its result folder)")
+        seen[exp.name] = path
     codes = []
     for exp in experiments:
         if args.out is None:
@@ -60,7 +79,7 @@ def _run(args: argparse.Namespace) -> int:
             out = args.out / exp.name if len(experiments) > 1 else args.out
         runner = Runner(exp, RunOptions(backend=args.backend, out=out, seed=args.seed,
                                         realtime=args.realtime, lab=args.lab,
-                                        progress=args.progress))
+                                        progress=args.progress, overwrite=args.overwrite))
         summary = runner.run()
         print(format_report(summary))
         if not args.no_plots:

@@ -57,6 +57,8 @@ def reference() -> str:
     out += ["## Studies", ""]
     for name in STUDIES.names():
         study = type(get_study(name))
+        if not study.__module__.startswith("hil."):
+            continue  # a plug-in's own package documents its sections
         out += [f"### `study: {name}`", "", _doc(study), ""]
         if "Config" not in dir(study):  # TRANSITION: a study not yet on typed sections
             out += ["(sections not yet typed)", ""]

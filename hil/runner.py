@@ -7,7 +7,11 @@ and writes ``summary.json`` (see the README for the contract) when done or inter
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import signal
+import subprocess
+import sys
 import threading
 import time
 import uuid
@@ -48,6 +52,8 @@ class RunOptions:
     realtime: bool = False
     lab: Path | None = None
     progress: bool | None = None  # None: only on a terminal
+    #: Replace an earlier result in ``out`` (otherwise a folder holding one is refused).
+    overwrite: bool = False
     endpoints: BusEndpoints | None = None
     #: Lockstep waits longer than this mean a peer is gone [s].
     lockstep_timeout_s: float = 10.0
@@ -120,10 +126,20 @@ class _Tap:
 
 
 class _Interrupt:
-    """Ctrl-C sets a flag the loop checks every tick, so the run stops cleanly."""
+    """SIGINT, SIGTERM and SIGHUP set a flag the loop checks every tick, so the run stops
+    cleanly; outside the loop (opening devices) and on a second signal they raise
+    KeyboardInterrupt at once. ``cause`` names the signal for the events."""
+
+    SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 
     def __init__(self) -> None:
         self.flag = threading.Event()
+        self.cause = ""
+        self.in_loop = False
+
+    def set(self, cause: str) -> None:
+        self.cause = cause
+        self.flag.set()
 
     @contextmanager
     def installed(self) -> Iterator[None]:
@@ -132,15 +148,17 @@ class _Interrupt:
             return
 
         def handler(signum: int, frame: FrameType | None) -> None:
-            self.flag.set()
+            again = self.flag.is_set()
+            self.set(signal.Signals(signum).name)
+            if again or not self.in_loop:
+                raise KeyboardInterrupt(self.cause)
 
-        old = signal.signal(signal.SIGINT, handler)
-        old_term = signal.signal(signal.SIGTERM, handler)
+        old = {name: signal.signal(getattr(signal, name), handler) for name in self.SIGNALS}
         try:
             yield
         finally:
-            signal.signal(signal.SIGINT, old)
-            signal.signal(signal.SIGTERM, old_term)
+            for name, previous in old.items():
+                signal.signal(getattr(signal, name), previous)
 
 
 def _progress(total: int, enabled: bool | None, desc: str) -> Any:
@@ -154,6 +172,8 @@ class Runner:
     def __init__(self, exp: Experiment, options: RunOptions) -> None:
         self.exp = exp
         self.opts = options
+        self._tick, self._t = -1, 0.0  # where the loop is: stops are recorded there
+        self._stop_recorded = False
         self.seed = exp.seed if options.seed is None else options.seed
         self.interrupt = _Interrupt()
         self.lab: Lab | None = None
@@ -199,15 +219,18 @@ class Runner:
         ``error.log``; the next run goes on. Bad input (a ``ConfigError``, a device string that
         does not open) is re-raised after the summary is written, for the CLI's exit 2.
         """
-        out = self.opts.out
-        out.mkdir(parents=True, exist_ok=True)
+        out = prepare_folder(self.opts.out, self.opts.overwrite)
         resolved = out / "experiment.resolved.yaml"
-        resolved.write_text(yaml.safe_dump(_plain_without_extends(self.exp.doc),
-                                           sort_keys=False), encoding="utf-8")
+        doc = _plain_without_extends(self.exp.doc)
+        doc["seed"] = self.seed  # the seed actually used (--seed overrides the file's)
+        resolved.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
         outcomes: list[RunOutcome] = []
         status = "completed"
-        with self.interrupt.installed():
+        self._write_summary(outcomes, "running", partial=True)
+        with _Guardian(out / "summary.json"), self.interrupt.installed():
             for spec in self.exp.study.runs():
+                going = RunOutcome(spec, "running", self.opts.out / spec.label)
+                self._write_summary([*outcomes, going], "running", partial=True)
                 outcome = self._run_guarded(spec)
                 outcomes.append(outcome)
                 if outcome.status == "interrupted":
@@ -219,14 +242,15 @@ class Runner:
                         self._write_summary(outcomes, "failed")
                         raise outcome.error
                 self._write_summary(outcomes, "running", partial=True)
-        return self._write_summary(outcomes, status)
+            return self._write_summary(outcomes, status)
 
     def _run_guarded(self, spec: RunSpec) -> RunOutcome:
         folder = self.opts.out / spec.label
         try:
             return self.run_one(spec)
         except KeyboardInterrupt:
-            return RunOutcome(spec, "interrupted", folder, detail="stopped by the user")
+            return RunOutcome(spec, "interrupted", folder,
+                              detail=f"stopped by {self.interrupt.cause or 'the user'}")
         except (ConfigError, _OpenError) as exc:
             return RunOutcome(spec, "failed", folder, detail=str(exc), error=exc)
         except Exception as exc:  # noqa: BLE001 - the failure envelope: record, never lie
@@ -263,7 +287,8 @@ class Runner:
             "backend": self.opts.backend,
             "seed": self.seed,
             "experiment_file": str(self.exp.path.resolve()),
-            "status": status if not partial else "interrupted",
+            "status": "running" if partial else status,
+            **({"pid": os.getpid()} if partial else {}),
             "runs": [{"case": o.spec.case, "controller": o.spec.controller,
                       "metrics": o.metrics, "paper": o.paper, "status": o.status,
                       "folder": o.folder.name, "wall_time_s": round(o.wall_time_s, 3),
@@ -278,6 +303,7 @@ class Runner:
     def run_one(self, spec: RunSpec) -> RunOutcome:
         exp, opts = self.exp, self.opts
         self._sent = {}
+        self._tick, self._t, self._stop_recorded = -1, 0.0, False
         folder = opts.out / spec.label
         wall0 = time.perf_counter()
         sim = opts.backend == "sim"
@@ -308,18 +334,20 @@ class Runner:
             pose.open()
             stack.callback(pose.close)
             try:
+                self.interrupt.in_loop = True
                 self._loop(spec, clock, world, agents, ports, devices, pose, bus, tap,
                            recorder, outcome)
             except SafetyStop as exc:
                 outcome.status, outcome.detail = "failed", f"safety stop: {exc}"
-                self._stop_all(devices)
-                self._event(bus, "", -1, clock.now(), "safety_stop", str(exc))
+                self._stop_robots(devices, bus, f"safety stop: {exc}")
+                self._event(bus, "", self._tick, clock.now(), "safety_stop", str(exc))
             except (HilError, DeviceError, BusTimeoutError) as exc:
                 outcome.status, outcome.detail = "failed", str(exc)
-                self._stop_all(devices)
-                self._event(bus, "", -1, clock.now(), "error", str(exc))
+                self._stop_robots(devices, bus, f"error: {exc}")
+                self._event(bus, "", self._tick, clock.now(), "error", str(exc))
             finally:
-                self._stop_all(devices)
+                self.interrupt.in_loop = False
+                self._stop_robots(devices, bus, "end of the run")
                 self._write_link_stats(folder, devices, bus, clock)
                 tap.wait_all(self._sent, timeout_s=2.0)  # the last events reach the tap
                 for kind, msg in tap.drain():
@@ -394,6 +422,7 @@ class Runner:
         try:
             for k in range(ticks + 1):
                 t = clock.now() if not lockstep else k * dt
+                self._tick, self._t = k, t
                 reading = pose.read(t)
                 for name in exp.robots:
                     r = reading.get(name)
@@ -426,8 +455,9 @@ class Runner:
                     self.on_tick(spec, k)
                 if self.interrupt.flag.is_set():
                     outcome.status = "interrupted"
-                    self._stop_all(devices)
-                    self._event(bus, "", k, t, "interrupted", "stopped by the user (Ctrl-C)")
+                    cause = self.interrupt.cause or "the user"
+                    self._stop_robots(devices, bus, f"interrupted by {cause}")
+                    self._event(bus, "", k, t, "interrupted", f"stopped by {cause}")
                     return
                 if k == ticks:
                     break
@@ -504,13 +534,77 @@ class Runner:
             for ev in dev.drain_events():
                 self._event(bus, name, -1, clock.now(), ev.kind, ev.detail)
 
+    def _stop_robots(self, devices: Mapping[str, Device], bus: RunBus, cause: str) -> None:
+        """Command every robot to stop; the first stop of a run is recorded as a command row
+        per robot (``stop`` = 1, the zeros sent) and an event naming the cause."""
+        sent = self._stop_all(devices)
+        if self._stop_recorded or not devices:
+            return
+        self._stop_recorded = True
+        k, t = self._tick, self._t
+        for name, dev in devices.items():
+            self._put(bus, "cmd", name, {"robot": name, "tick": k, "t_s": t, "seq": 10 ** 9,
+                                         **dict.fromkeys(dev.required_command_keys(), 0.0),
+                                         "stop": 1.0, "stop_sent": float(sent[name])})
+        self._event(bus, "", k, t, "stop", f"every robot commanded to stop: {cause}")
+
     @staticmethod
-    def _stop_all(devices: Mapping[str, Device]) -> None:
-        for dev in devices.values():
+    def _stop_all(devices: Mapping[str, Device]) -> dict[str, bool]:
+        """Stop every device; which ones took the stop (a dead link must not keep the others
+        moving)."""
+        sent = {}
+        for name, dev in devices.items():
             try:
                 dev.stop()
-            except Exception:  # noqa: BLE001 - a dead link must not keep the others moving
-                pass
+                sent[name] = True
+            except Exception:  # noqa: BLE001
+                sent[name] = False
+        return sent
+
+
+class _Guardian:
+    """``python -m hil.guardian``: marks the summary ``interrupted`` if this process dies."""
+
+    def __init__(self, summary: Path) -> None:
+        self.summary = summary
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    def __enter__(self) -> _Guardian:
+        self.proc = subprocess.Popen([sys.executable, "-m", "hil.guardian", str(self.summary)],
+                                     stdin=subprocess.PIPE, start_new_session=True)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc is not None and self.proc.stdin is not None:
+            self.proc.stdin.close()  # the summary is final: the guardian reads it and leaves
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+
+def prepare_folder(out: Path, overwrite: bool) -> Path:
+    """The result folder, empty: a folder holding an earlier result is replaced only with
+    ``overwrite`` (so no old summary ever stands beside new tables); anything else is kept."""
+    if out.exists() and not out.is_dir():
+        raise HilError(f"--out {out}: is a file, not a folder")
+    if out.exists() and any(out.iterdir()):
+        earlier = (out / "summary.json").exists() or (out / "experiment.resolved.yaml").exists()
+        if not earlier:
+            raise HilError(f"--out {out}: the folder is not empty and holds no hil result; "
+                           "choose an empty or new folder")
+        if not overwrite:
+            raise HilError(f"--out {out}: holds an earlier result; pass --overwrite to "
+                           "replace it, or choose another folder")
+        shutil.rmtree(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".hil-write-test"
+        probe.write_text("", encoding="utf-8")
+        probe.unlink()
+    except OSError as exc:
+        raise HilError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+    return out
 
 
 class _OpenError(HilError):

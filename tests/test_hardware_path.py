@@ -79,7 +79,7 @@ def test_p1_on_served_fakes_through_a_lab_file(served_fakes, tmp_path):
         assert set(stats) == {"F1", "F2", "F3", "L"}
         assert all(s["exchanges"] >= 20 for s in stats.values())
         commands = (out / run["folder"] / "commands.csv").read_text().splitlines()
-        assert len(commands) == 1 + 4 * 10
+        assert len(commands) == 1 + 4 * 10 + 4  # ten ticks, then the stop sent to each
     # after the run every robot was left stopped: ask each fake its speeds as any client would
     for url in served_fakes:
         assert _ask(url, b"E\r") == b"e,0,0\r\n"

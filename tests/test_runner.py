@@ -38,7 +38,11 @@ def test_result_folder_and_summary_contract(follow_yaml, tmp_path):
     assert len(rows) == 2 * 21  # two robots, ticks 0..20 (the final state included)
     with (folder / "commands.csv").open() as fh:
         cmds = list(csv.DictReader(fh))
-    assert len(cmds) == 2 * 20 and "applied_wheel_left_rad_s" in cmds[0]
+    assert len(cmds) == 2 * 20 + 2 and "applied_wheel_left_rad_s" in cmds[0]
+    # the stop sent at the end is recorded: the last row of each robot, zeros, stop = 1
+    for robot in ("L", "F"):
+        last = [c for c in cmds if c["robot"] == robot][-1]
+        assert last["stop"] == "1.0" and float(last["wheel_left_rad_s"]) == 0.0
     with (folder / "recording.mcap").open("rb") as fh:
         topics = {ch.topic for _, ch, _ in make_reader(fh).iter_messages()}
     assert {"/state/L", "/state/F", "/cmd/L", "/cmd/F"} <= topics
