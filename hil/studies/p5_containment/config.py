@@ -230,10 +230,10 @@ class Reference(KeysFirst):
 class Arm(KeysFirst):
     """``arm``: the 3-DOF arm's geometry (§5); all four keys, or none for the paper's arm."""
 
-    a_m: float = Field(ge=0, description="platform centre to the arm's base [m]")
-    l1_m: float = Field(gt=0, description="height of the arm's base (link 1) [m]")
-    l2_m: float = Field(gt=0, description="length of link 2 [m]")
-    l3_m: float = Field(gt=0, description="length of link 3 [m]")
+    a_m: float = Field(ge=0, description="platform centre to the arm's base [m] (paper: 0.2)")
+    l1_m: float = Field(gt=0, description="height of the arm's base (link 1) [m] (paper: 0.383)")
+    l2_m: float = Field(gt=0, description="length of link 2 [m] (paper: 0.233)")
+    l3_m: float = Field(gt=0, description="length of link 3 [m] (paper: 0.203)")
 
 
 def _paper_arm() -> Arm:

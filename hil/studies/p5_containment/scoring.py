@@ -17,6 +17,10 @@ from hil.studies.base import Check, RunData, RunResult
 from hil.studies.p5_containment.config import Metrics
 
 Tracks = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+METRICS = ("final_error_max_m", "final_error_mean_m", "steady_error_max_m", "hull_fraction_last",
+           "reach_time_s", "reached", "centroid_error_final_m", "centroid_error_steady_max_m",
+           "tv_u_last_m_s_per_s", "tv_w_last_rad_s_per_s", "tv_u_total_m_s", "tv_w_total_rad_s",
+           "max_abs_u_m_s", "max_abs_w_rad_s")
 
 
 def desired_matrix(w: ContainmentWeights, leaders: Sequence[str],
@@ -50,8 +54,8 @@ def _command_variation(data: RunData, followers: Sequence[str], t_from: float
     max_u = max_w = 0.0
     for f in followers:
         c = data.commands.get(f, {})
-        if "u_m_s" not in c:
-            continue
+        if "u_m_s" not in c or not len(c["u_m_s"]):
+            continue  # not commanded (a run that stopped before its first command)
         u = np.asarray(c.get("applied_u_m_s", c["u_m_s"]), dtype=float)
         w = np.asarray(c.get("applied_w_rad_s", c["w_rad_s"]), dtype=float)
         tc = np.asarray(c["t"], dtype=float)
@@ -71,6 +75,8 @@ def containment_metrics(data: RunData, leaders: Sequence[str], followers: Sequen
     from scipy.spatial import Delaunay
 
     t, H, Lp, Hd = tracks(data, leaders, followers, D)
+    if t.size == 0:  # nothing recorded (a run that failed at its start)
+        return dict.fromkeys(METRICS, math.nan)
     E = H - Hd
     err = np.linalg.norm(E, axis=2)
     last = t >= t[-1] - m.last_fraction * (t[-1] - t[0])
