@@ -798,16 +798,24 @@ class Cia402Card(MotionCard):
         """
         ax = self.axes[axis]
         final = time.monotonic() + self.TIMEOUT_SWITCH_STATE_FINAL
+        stuck: set[str] = set()
         while (state := self.state(axis)) != target:
             if state in ("FAULT", "FAULT REACTION ACTIVE") and target != "SWITCH ON DISABLED":
                 raise DeviceOperationError(self.name, f"node {ax.nid}: drive in {state} "
                                                       f"(statusword 0x{ax.fb[c.STATUSWORD]:04X}"
                                                       f"{self._emcy_text(ax)}); reset first")
             nxt = self._next_state(ax, state, target)
+            if state in stuck and nxt != "SWITCH ON DISABLED":
+                # the direct transition did not happen (e.g. a drive that takes only a new
+                # controlword after its own quick stop): the long way, via SWITCH ON DISABLED
+                nxt = State402.next_state_indirect(state) or "SWITCH ON DISABLED"
+                nxt = nxt if (state, nxt) in State402.TRANSITIONTABLE else "SWITCH ON DISABLED"
             ax.controlword = State402.TRANSITIONTABLE.get((state, nxt), ax.controlword)
             single = time.monotonic() + self.TIMEOUT_SWITCH_STATE_SINGLE
             while self.state(axis) == state and time.monotonic() < single:
                 self._poll()
+            if self.state(axis) == state:
+                stuck.add(state)
             if self.state(axis) == state and time.monotonic() > final:
                 raise DeviceTimeoutError(
                     self.name, f"node {ax.nid}: did not reach {target} within "

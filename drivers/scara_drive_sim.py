@@ -249,7 +249,7 @@ class SimulatedDrive:
         self.sw_history.clear()
         self.heartbeat_seen.clear()
         self.heartbeat_lost.clear()
-        self.switch_on_due, self.homing = None, None
+        self.switch_on_due, self.homing, self.hold_cw = None, None, None
 
     def fault(self, code: int, detail: bytes = b"") -> None:
         """Enter FAULT (fault reaction: torque off at once) and send the EMCY."""
@@ -277,9 +277,14 @@ class SimulatedDrive:
         self.events.append((time.monotonic(), f"quick stop (0x605A = {code})"))
 
     def abort_connection(self, why: str) -> None:
-        """0x6007 reaction to a lost connection (heartbeat, NMT stop/reset while enabled)."""
+        """0x6007 reaction to a lost connection (heartbeat, NMT stop/reset while enabled).
+
+        The controlword latched before the loss does not undo the reaction: only a new command
+        (a controlword that differs) moves the state machine again.
+        """
         if self.state not in ("OPERATION ENABLED", "QUICK STOP ACTIVE", "SWITCHED ON"):
             return
+        self.hold_cw = self.controlword
         code = self.param(c.ABORT_CONNECTION_OPTION_CODE)
         self.events.append((time.monotonic(), f"abort connection ({why}, 0x6007 = {code})"))
         if code == c.ABORT_FAULT:
@@ -292,6 +297,10 @@ class SimulatedDrive:
 
     def _state_machine(self) -> None:
         cw, s = self.controlword, self.state
+        if self.hold_cw is not None:
+            if cw == self.hold_cw:
+                return
+            self.hold_cw = None
         if s == "FAULT":
             if cw & c.CW_FAULT_RESET and not self._last_reset:     # rising edge: transition 15
                 self.state, self.fault_code = "SWITCH ON DISABLED", 0
@@ -328,6 +337,7 @@ class SimulatedDrive:
             self._torque(0.0)
 
     _last_reset = False
+    hold_cw: int | None = None
     _start_prev = False
 
     def _switch_on(self) -> None:
@@ -462,8 +472,8 @@ class _Homing:
             base = m - 16 if m >= 19 else m            # 3-14 ↔ 19-30
             s = 1 if base in (3, 4, 7, 8, 9, 10) else -1
             self.phases = [("home_on", s, 1), ("home_off", s, 2)]
-            if m < 19:
-                self.phases.append(("index", s, 2))
+            if m < 19:                                 # back to the index pulse
+                self.phases.append(("index", -s, 2))
         elif m in c.HOMING_ON_INDEX_PULSE:             # 33 negative, 34 positive
             self.phases = [("index", -1 if m == 33 else 1, 2)]
         else:
