@@ -68,6 +68,24 @@ class Node:
                     path=self.path, children=children,
                     key_lines={k: v for k, v in self._key_lines.items() if k in children})
 
+    def find(self, path: str) -> Node | None:
+        """The node at a dotted ``path`` below this one (``bus.links.R1->R2.delay_s``,
+        ``items[0]``), or None; keys may themselves contain dots."""
+        if not path:
+            return self
+        if isinstance(self._children, dict):
+            for key in sorted(self._children, key=lambda k: -len(str(k))):
+                k = str(key)
+                if path == k or path.startswith(k + ".") or path.startswith(k + "["):
+                    found = self._children[key].find(path[len(k):].lstrip("."))
+                    if found is not None:
+                        return found
+        if isinstance(self._children, list) and path.startswith("["):
+            index, _, rest = path[1:].partition("]")
+            if index.isdigit() and int(index) < len(self._children):
+                return self._children[int(index)].find(rest.lstrip("."))
+        return None
+
     def key_line(self, key: Any, default: int) -> int:
         """The line where ``key`` of this mapping was written."""
         return self._key_lines.get(key, default)

@@ -9,15 +9,16 @@ whole file is validated once, the study's sections by the study's own model, typ
 from __future__ import annotations
 
 import re
-from decimal import Decimal
 from collections.abc import Mapping
 from dataclasses import dataclass
+from decimal import Decimal
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationInfo, create_model, field_validator
 
 from hil.config import Node, load_file
+from hil.errors import ConfigError
 from hil.pose_sources import PoseSpec, read_pose_source
 from hil.schema import Field, Section, parse
 from hil.studies import get_study, study_names
@@ -209,6 +210,15 @@ def _links(doc: Node, header: Header, robots: Mapping[str, RobotSpec]) -> tuple[
     return links, default
 
 
+def _placed(exc: ConfigError, doc: Node) -> ConfigError:
+    """A study's error that names only its field, given the file and line of that field."""
+    if exc.line is not None or not exc.field:
+        return exc
+    node = doc.find(exc.field)
+    return ConfigError(exc.message, file=exc.file or doc.file,
+                       line=node.line if node is not None else None, field=exc.field)
+
+
 def load_experiment(path: str | Path) -> Experiment:
     """Read and validate an experiment file; every error is one line naming file:line:field."""
     p = Path(path)
@@ -238,7 +248,10 @@ def load_experiment(path: str | Path) -> Experiment:
     else:
         sections = doc.subset(type(study).sections())
         config = parse(sections, type(study).Config, context={"setup": setup})
-        study.configure(config, setup)
+        try:
+            study.configure(config, setup)
+        except ConfigError as exc:
+            raise _placed(exc, doc) from None
     return Experiment(name=header.experiment, study=study, path=p, doc=doc, setup=setup,
                       pose=pose, sim_device=sim_device,
                       description=header.description)

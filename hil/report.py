@@ -94,14 +94,27 @@ def load_summary(folder: Path) -> dict[str, Any]:
 
 
 def regenerate(folder: Path) -> tuple[dict[str, Any], list[Path]]:
-    """``hil report DIR``: recompute metrics and checks from the tables, redraw the plots."""
+    """``hil report DIR``: recompute metrics and checks from the tables, redraw the plots.
+
+    A killed or interrupted run is scored on what was recorded (its status stays what it
+    was); runs of the study that never started are listed as ``missing``.
+    """
     summary = load_summary(folder)
     original = Path(summary.get("experiment_file", ""))
     exp_path = original if original.is_file() else folder / "experiment.resolved.yaml"
     exp = load_experiment(exp_path)
+    from hil.guardian import mark_interrupted
     from hil.studies.base import RunResult
 
+    if mark_interrupted(folder / "summary.json"):  # its process is gone: it cannot be running
+        summary = load_summary(folder)
     results = []
+    listed = {(r["case"], r["controller"]) for r in summary.get("runs", [])}
+    for spec in exp.study.runs():
+        if (spec.case, spec.controller) not in listed:
+            summary.setdefault("runs", []).append(
+                {"case": spec.case, "controller": spec.controller, "metrics": {}, "paper": {},
+                 "status": "missing", "folder": spec.label})
     for run in summary.get("runs", []):
         spec = RunSpec(run["case"], run["controller"])
         data = read_run(folder / run.get("folder", spec.label), spec)

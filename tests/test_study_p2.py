@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.errors import ConfigError
 from hil.experiment import load_experiment
 from hil.runner import Runner, RunOptions
 from hil.studies.base import RunSpec
@@ -75,8 +74,6 @@ def test_link_to_unknown_robot(tmp_path):
                  "got 'R2-R9'")
 
 
-@pytest.mark.xfail(strict=True, reason="contract gap: 'bus' is the header's section, so the "
-                   "study checks τ in configure, where no line reaches it")
 def test_delay_not_a_whole_number_of_periods(tmp_path):
     p, text = variant(tmp_path, "default: {delay_s: 1.0}", "default: {delay_s: 1.05}")
     expect_error(p, line_of(text, "delay_s: 1.05"), "bus.links.default.delay_s",
@@ -86,12 +83,11 @@ def test_delay_not_a_whole_number_of_periods(tmp_path):
 @pytest.mark.parametrize("links", ["default: {delay_s: 1.05}",
                                    "default: {delay_s: 1.0}\n    R1->R2: {delay_s: 0.25}"])
 def test_delay_not_a_whole_number_of_periods_names_the_link(tmp_path, links):
-    p, _ = variant(tmp_path, "default: {delay_s: 1.0}", links)
-    with pytest.raises(ConfigError) as exc:
-        load_experiment(p)
+    p, text = variant(tmp_path, "default: {delay_s: 1.0}", links)
     key = "default" if "R1->R2" not in links else "R1->R2"
-    assert str(exc.value).startswith(f"bus.links.{key}.delay_s: the delay "), str(exc.value)
-    assert "is not a whole number of periods (period_s 0.1 s)" in str(exc.value)
+    bad = "1.05" if key == "default" else "0.25"
+    expect_error(p, line_of(text, f"delay_s: {bad}"), f"bus.links.{key}.delay_s",
+                 r"the delay .* is not a whole number of periods \(period_s 0.1 s\)")
 
 
 def test_bad_link_gain_name(tmp_path):
@@ -246,8 +242,9 @@ def _run(path: Path, out: Path) -> dict:
 
 
 def _commands(folder: Path, robot: str) -> list[dict[str, str]]:
+    """The controller's command rows (the stop the runner sends at the end is left out)."""
     with (folder / "commands.csv").open() as fh:
-        return [r for r in csv.DictReader(fh) if r["robot"] == robot]
+        return [r for r in csv.DictReader(fh) if r["robot"] == robot and r.get("stop") != "1.0"]
 
 
 @pytest.fixture(scope="module")
