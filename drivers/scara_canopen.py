@@ -1049,7 +1049,9 @@ class Cia402Card(MotionCard):
             dtype = self._sdo_try(ax, c.DEVICE_TYPE)
             info["answers"] = dtype is not None
             info["device_type"] = None if dtype is None else f"0x{dtype:08X}"
-            info["nmt"] = ax.node.nmt.state if ax.last_heartbeat is not None else "no heartbeat"
+            hb_ms = self._sdo_try(ax, c.PRODUCER_HEARTBEAT_TIME, fmt="<H")
+            info["nmt"] = ax.node.nmt.state if ax.last_heartbeat is not None else \
+                f"unknown (no heartbeat heard; 0x1017 = {hb_ms})"
             for key, sub in (("vendor_id", 1), ("product_code", 2), ("revision", 3),
                              ("serial", 4)):
                 v = self._sdo_try(ax, c.IDENTITY, sub)

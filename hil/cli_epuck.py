@@ -114,6 +114,10 @@ def _device_string(device: str) -> str:
 
 
 def cmd_probe(args: argparse.Namespace) -> int:
+    if args.device.startswith("scara+"):      # a CAN arm: CiA 402 node probe (hil.cli_scara)
+        from hil.cli_scara import probe_arm
+
+        return probe_arm(args.device, wait_s=args.timeout)
     url = _device_string(args.device)
     sep = "&" if "?" in url else "?"
     if "connect_timeout_s" not in url:

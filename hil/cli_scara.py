@@ -1,4 +1,5 @@
-"""``hil train-feedforward``: identify paper P3's 4-10-2 feed-forward network from a recorded run.
+"""``hil train-feedforward``: identify paper P3's 4-10-2 feed-forward network from a recorded run;
+``hil arm status|reset|home|move-to``: the lab workflow around the CiA 402 arm (``scara+…``).
 
 Inputs are the measured (θ1, θ̇1, θ2, θ̇2) of ``states.csv``, targets the torques the motion card
 applied (``applied_tau{1,2}_nm`` of ``commands.csv``, else ``tau{1,2}_nm``), matched by tick; the
@@ -17,6 +18,7 @@ from hil.errors import HilError
 
 
 def register(sub: Any) -> None:
+    _register_arm(sub)
     p = sub.add_parser("train-feedforward",
                        help="train P3's ANN feed-forward from a recorded open-loop or PD run",
                        description="Train the 4-10-2 tanh feed-forward network of paper P3 "
@@ -117,3 +119,157 @@ def _train(args: argparse.Namespace) -> int:
               f"the torque range)")
     print(f"wrote {args.output}")
     return 0
+
+
+# hil arm ------------------------------------------------------------------------------------------
+def _register_arm(sub: Any) -> None:
+    arm = sub.add_parser("arm", help="the CiA 402 arm between runs: status, fault reset, homing, "
+                                     "move to a pose",
+                         description="Work on a SCARA arm on CiA 402 drives between runs. TARGET "
+                                     "is a lab file (the robot's device string is taken from "
+                                     "it) or a device string (scara+canopen://socketcan/can0?"
+                                     "nodes=1,2, scara+fake://).")
+    cmds = arm.add_subparsers(dest="arm_cmd", metavar="COMMAND", required=True)
+
+    def target(p: Any) -> None:
+        p.add_argument("target", metavar="TARGET", help="LAB.yaml or a scara+ device string")
+        p.add_argument("--robot", help="robot name in the lab file (default: its only scara+ "
+                                       "robot)")
+
+    st = cmds.add_parser("status", help="identity (0x1018), NMT state, drive state, errors of "
+                                        "each node, without enabling anything")
+    target(st)
+    st.set_defaults(func=_arm_status)
+    rs = cmds.add_parser("reset", help="reset drives in FAULT (fault reset, then enable) and "
+                                       "leave them quick-stopped")
+    target(rs)
+    rs.set_defaults(func=_arm_reset)
+    hm = cmds.add_parser("home", help="home every axis (CiA 402 homing mode)")
+    target(hm)
+    hm.add_argument("--method", help="0x6098 homing method, one or per joint (e.g. 35 or 19,21; "
+                                     "default: the device string's homing_method, else 35)")
+    hm.set_defaults(func=_arm_home)
+    mv = cmds.add_parser("move-to", help="bring the joints to a pose (host PID in torque mode)")
+    target(mv)
+    mv.add_argument("q", type=float, nargs="+", metavar="Q_RAD", help="joint positions [rad]")
+    mv.add_argument("--tol", type=float, default=0.01, help="tolerance [rad] (default 0.01)")
+    mv.add_argument("--timeout", type=float, default=10.0, help="timeout [s] (default 10)")
+    mv.set_defaults(func=_arm_move_to)
+
+
+def arm_device_string(target: str, robot: str | None = None) -> str:
+    """The arm's device string: ``target`` itself, or the robot's entry in a lab file."""
+    if "://" in target:
+        return target
+    from hil.lab import load_lab
+
+    lab = load_lab(target, {})
+    arms = {n: d for n, d in lab.devices.items() if d.startswith("scara+")}
+    if robot is not None:
+        if robot not in lab.devices:
+            raise HilError(f"{target}: no robot '{robot}' (has: {', '.join(lab.devices)})")
+        return lab.devices[robot]
+    if len(arms) != 1:
+        raise HilError(f"{target}: {len(arms)} scara+ robots ({', '.join(arms) or 'none'}); "
+                       "name one with --robot")
+    return next(iter(arms.values()))
+
+
+def build_arm(url: str, extra: str = "") -> Any:
+    """A CanopenScara (not opened) for ``url``; a fake gets its own plant, stepped by its drives."""
+    from drivers.base import DeviceURL
+    from drivers.scara_canopen import CanopenScara
+
+    if extra:
+        url = f"{url}{'&' if '?' in url else '?'}{extra}"
+    parsed = DeviceURL.parse(url)
+    if not parsed.scheme.startswith("scara+"):
+        raise HilError(f"{url}: not a scara+ device string")
+    context: dict[str, Any] = {}
+    if parsed.scheme == "scara+fake":
+        from sim_backends.scara import ScaraPlant
+
+        if "plant_step_s" not in parsed.query:
+            parsed = DeviceURL.parse(f"{url}{'&' if '?' in url else '?'}plant_step_s=0.005")
+        context["plant"] = ScaraPlant()
+    try:
+        return CanopenScara.from_url(parsed, name="arm", **context)
+    except ValueError as exc:
+        raise HilError(str(exc)) from None
+
+
+def probe_arm(url: str, wait_s: float = 1.0) -> int:
+    """Print each node's identity, state and errors; 0 when every node answered."""
+    from drivers.errors import DeviceError
+
+    dev = build_arm(url)
+    try:
+        nodes = dev.probe(wait_s)
+    except DeviceError as exc:
+        raise HilError(str(exc)) from None
+    print(f"device: {url}")
+    for info in nodes:
+        if not info["answers"]:
+            print(f"  node {info['node']}: no SDO answer (NMT {info['nmt']})")
+            continue
+        print(f"  node {info['node']}: device type {info['device_type']}, vendor "
+              f"{info['vendor_id']}, product {info['product_code']}, revision "
+              f"{info['revision']}, serial {info['serial']}")
+        print(f"    NMT {info['nmt']}, {info['state']} (statusword {info['statusword']}), mode "
+              f"{info['mode']}, error register {info['error_register']}, error code "
+              f"{info['error_code']}")
+    return 0 if all(i["answers"] for i in nodes) else 1
+
+
+def _arm_status(args: argparse.Namespace) -> int:
+    return probe_arm(arm_device_string(args.target, args.robot))
+
+
+def _with_open_arm(args: argparse.Namespace, extra: str, work: Any) -> int:
+    from drivers.errors import DeviceError
+
+    url = arm_device_string(args.target, args.robot)
+    dev = build_arm(url, extra)
+    try:
+        dev.open()
+    except DeviceError as exc:
+        raise HilError(str(exc)) from None
+    try:
+        return int(work(dev))
+    except DeviceError as exc:
+        raise HilError(str(exc)) from None
+    finally:
+        dev.close()
+
+
+def _arm_reset(args: argparse.Namespace) -> int:
+    def work(dev: Any) -> int:
+        for a in range(dev.card.n_axes):
+            print(f"node {dev.card.node_ids[a]}: {dev.card.status(a).state}")
+        return 0
+    return _with_open_arm(args, "reset_faults=1", work)
+
+
+def _arm_home(args: argparse.Namespace) -> int:
+    methods: list[int | None] = [None, None]
+    if args.method:
+        parts: list[int | None] = [int(m) for m in args.method.split(",")]
+        methods = parts * 2 if len(parts) == 1 else parts
+
+    def work(dev: Any) -> int:
+        ok = True
+        for a in range(dev.card.n_axes):
+            homed = dev.card.home(a, methods[a])
+            ok &= homed
+            print(f"node {dev.card.node_ids[a]}: {'homed' if homed else 'homing failed'} "
+                  f"(position {dev.card.position_rad(a):+.4f} rad)")
+        return 0 if ok else 1
+    return _with_open_arm(args, "", work)
+
+
+def _arm_move_to(args: argparse.Namespace) -> int:
+    def work(dev: Any) -> int:
+        q = dev.move_to(args.q, tol_rad=args.tol, timeout_s=args.timeout)
+        print("reached " + ", ".join(f"{v:+.4f}" for v in q) + " rad")
+        return 0
+    return _with_open_arm(args, "", work)
