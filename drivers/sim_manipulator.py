@@ -34,6 +34,9 @@ class SimMobileManipulator(SimulatedDevice, Device):
     def virtual(self) -> bool:
         return isinstance(self.plant, VirtualLeader)
 
+    def required_command_keys(self) -> tuple[str, ...]:
+        return () if self.virtual else self.command_keys  # a virtual leader takes no command
+
     @classmethod
     def from_url(cls, url: DeviceURL, *, name: str, **context: Any) -> SimMobileManipulator:
         plant = cls.plant_from(url, context, (MobileManipulator, VirtualLeader),
