@@ -22,6 +22,7 @@ import numpy as np
 
 from benchmarks.report import emit
 from drivers.factory import open_device
+from drivers.scara_canopen import CanopenScara
 from hil.clock import WallClock
 from sim_backends.scara import ScaraPlant
 
@@ -86,6 +87,7 @@ def segment(kind: str, wall_s: float) -> np.ndarray:
             task = plain_bus.send_periodic(can.Message(arbitration_id=0x080, data=b"",
                                                        is_extended_id=False), PERIOD_S)
         else:
+            assert isinstance(dev, CanopenScara)
             sniffer = _Sniffer(dev.card.bus_kwargs["channel"])
         _control_loop(dev, plant, wall_s)
         periods = sniffer.stop()
