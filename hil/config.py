@@ -3,6 +3,11 @@
 Validation happens as code reads: ``node["gains"].as_float()`` raises a one-line ``ConfigError``
 ``file:line: path: message`` on a missing key or a wrong type; ``check_keys`` rejects unknown keys.
 Values are built by ``yaml.safe_load``'s constructor, so nothing but plain data is accepted.
+
+Bad input ends in a ``ConfigError`` too, quickly: a file above ``MAX_FILE_BYTES``, aliases that
+expand to more than ``MAX_ALIAS_NODES`` nodes beyond the written ones (an alias bomb), merge keys
+that build more than that many pairs, nesting deeper than ``MAX_DEPTH``, an alias inside itself,
+and scalars Python cannot hold (``2001-02-30``, an integer of 5000 digits).
 """
 
 from __future__ import annotations
@@ -17,6 +22,13 @@ import yaml
 from hil.errors import ConfigError
 
 _MISSING = object()
+
+#: Larger files are refused before they are parsed [bytes].
+MAX_FILE_BYTES = 1 << 20
+#: Nodes that aliases may add to a document beyond those written in it.
+MAX_ALIAS_NODES = 10_000
+#: Mappings and lists nested deeper than this are refused.
+MAX_DEPTH = 100
 
 
 class Node:
@@ -229,23 +241,71 @@ def _wrap_children(value: Any, file: str, line: int, path: str) -> dict[Any, Nod
 
 
 _PLAIN_TAGS = ("tag:yaml.org,2002:map", "tag:yaml.org,2002:seq")
+_SCALAR_TAGS = {f"tag:yaml.org,2002:{t}" for t in ("str", "int", "float", "bool", "null",
+                                                     "timestamp")}
 
 
 class _Loader(yaml.SafeLoader):
-    pass
+    def __init__(self, text: str, file: str) -> None:
+        super().__init__(text)
+        self.hil_file = file
+        self.built = 0  # nodes built, aliases expanded
+        self.unique: set[int] = set()  # nodes written
+        self.merged = 0  # pairs added by merge keys
+
+    def flatten_mapping(self, node: yaml.MappingNode) -> None:
+        before = len(node.value)
+        super().flatten_mapping(node)  # recursive through this override
+        self.merged += max(0, len(node.value) - before)
+        if self.merged > MAX_ALIAS_NODES:
+            raise ConfigError(f"YAML merge keys expand to more than {MAX_ALIAS_NODES} entries",
+                              file=self.hil_file, line=node.start_mark.line + 1)
 
 
-def _build(node: yaml.Node, loader: _Loader, file: str, path: str) -> Node:
+def _count(node: yaml.Node, loader: _Loader, file: str, ancestors: set[int]) -> int:
     line = node.start_mark.line + 1
+    if id(node) in ancestors:
+        raise ConfigError("a YAML alias refers to a node that contains it", file=file,
+                          line=line)
+    if len(ancestors) >= MAX_DEPTH:
+        raise ConfigError(f"nested deeper than {MAX_DEPTH} levels", file=file, line=line)
+    loader.built += 1
+    loader.unique.add(id(node))
+    if loader.built - len(loader.unique) > MAX_ALIAS_NODES:
+        raise ConfigError(f"YAML aliases expand to more than {MAX_ALIAS_NODES} nodes",
+                          file=file, line=line)
+    return line
+
+
+def _scalar(node: yaml.Node, loader: _Loader, file: str, path: str) -> Any:
+    line = node.start_mark.line + 1
+    if not isinstance(node, yaml.ScalarNode) or node.tag not in _SCALAR_TAGS:
+        raise ConfigError(f"tag {node.tag} is not allowed: plain data only", file=file,
+                          line=line, field=path)
+    try:
+        return loader.construct_object(node, deep=True)
+    except (ValueError, OverflowError, TypeError) as exc:
+        raise ConfigError(f"cannot read {node.value[:40]!r}: {str(exc)[:80]}", file=file,
+                          line=line, field=path) from None
+
+
+def _build(node: yaml.Node, loader: _Loader, file: str, path: str,
+           ancestors: set[int] | None = None) -> Node:
+    ancestors = set() if ancestors is None else ancestors
+    line = _count(node, loader, file, ancestors)
     if isinstance(node, yaml.MappingNode | yaml.SequenceNode) and node.tag not in _PLAIN_TAGS:
         raise ConfigError(f"tag {node.tag} is not allowed: plain data only", file=file,
                           line=line, field=path)
     if isinstance(node, yaml.MappingNode):
         loader.flatten_mapping(node)
+        ancestors.add(id(node))
         children: dict[Any, Node] = {}
         key_lines: dict[Any, int] = {}
         for key_node, value_node in node.value:
-            key = loader.construct_object(key_node, deep=True)
+            if not isinstance(key_node, yaml.ScalarNode):
+                raise ConfigError("mapping keys must be plain strings or numbers",
+                                  file=file, line=key_node.start_mark.line + 1, field=path)
+            key = _scalar(key_node, loader, file, path)
             if not isinstance(key, str | int | float):
                 raise ConfigError("mapping keys must be plain strings or numbers",
                                   file=file, line=key_node.start_mark.line + 1, field=path)
@@ -253,20 +313,33 @@ def _build(node: yaml.Node, loader: _Loader, file: str, path: str) -> Node:
                 raise ConfigError("duplicate key", file=file, line=key_node.start_mark.line + 1,
                                   field=f"{path}.{key}" if path else str(key))
             child_path = f"{path}.{key}" if path else str(key)
-            children[key] = _build(value_node, loader, file, child_path)
+            children[key] = _build(value_node, loader, file, child_path, ancestors)
             key_lines[key] = key_node.start_mark.line + 1
+        ancestors.discard(id(node))
         return Node({k: c.value for k, c in children.items()}, file=file, line=line, path=path,
                     children=children, key_lines=key_lines)
     if isinstance(node, yaml.SequenceNode):
-        items = [_build(n, loader, file, f"{path}[{i}]") for i, n in enumerate(node.value)]
+        ancestors.add(id(node))
+        items = [_build(n, loader, file, f"{path}[{i}]", ancestors)
+                 for i, n in enumerate(node.value)]
+        ancestors.discard(id(node))
         return Node([c.value for c in items], file=file, line=line, path=path, children=items)
-    return Node(loader.construct_object(node, deep=True), file=file, line=line, path=path)
+    return Node(_scalar(node, loader, file, path), file=file, line=line, path=path)
+
+
+def _too_big(size: int, file: str) -> ConfigError:
+    return ConfigError(f"the file is {size} bytes; files above {MAX_FILE_BYTES} bytes "
+                       f"({MAX_FILE_BYTES >> 20} MiB) are refused", file=file)
 
 
 def load_text(text: str, file: str = "<string>") -> Node:
     """Parse YAML text into a ``Node`` tree; syntax errors become one-line ``ConfigError``s."""
-    loader = _Loader(text)
+    size = len(text.encode("utf-8", errors="surrogatepass"))
+    if size > MAX_FILE_BYTES:
+        raise _too_big(size, file)
+    loader: _Loader | None = None
     try:
+        loader = _Loader(text, file)  # the reader checks characters here already
         root = loader.get_single_node()
         if root is None:
             raise ConfigError("the file is empty", file=file, line=1)
@@ -276,15 +349,23 @@ def load_text(text: str, file: str = "<string>") -> Node:
         line = mark.line + 1 if mark is not None else None
         raise ConfigError(f"YAML syntax: {exc.problem}", file=file, line=line) from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"YAML: {exc}", file=file) from None
+        first = (str(exc).splitlines() or [type(exc).__name__])[0]
+        raise ConfigError(f"YAML: {first}", file=file) from None
+    except RecursionError:
+        raise ConfigError(f"nested deeper than {MAX_DEPTH} levels", file=file) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def load_file(path: str | Path) -> Node:
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with p.open("rb") as fh:  # bounded: a FIFO or /dev/zero has no size to trust
+            data = fh.read(MAX_FILE_BYTES + 1)
+        if len(data) > MAX_FILE_BYTES:
+            raise _too_big(max(len(data), p.stat().st_size), str(p))
+        text = data.decode("utf-8")
     except FileNotFoundError:
         raise ConfigError("no such file", file=str(p)) from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -56,3 +56,60 @@ def test_unknown_key_of_a_block_mapping_is_reported_at_the_key():
     with pytest.raises(ConfigError) as info:
         doc["controllers"].check_keys({"CA"})
     assert str(info.value) == "c.yaml:2: controllers.PID: unknown key"
+
+
+def _alias_bomb(levels: int = 10, width: int = 9) -> str:
+    """The billion-laughs document: 9 ** 10 strings from a few hundred bytes."""
+    lines = ["a0: &a0 [" + ", ".join(['"lol"'] * width) + "]"]
+    for i in range(1, levels):
+        lines.append(f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * width) + "]")
+    return "\n".join(lines) + "\n"
+
+
+def test_an_alias_bomb_is_refused_in_well_under_a_second(tmp_path):
+    import time
+
+    from hil.config import MAX_ALIAS_NODES, load_file
+
+    path = tmp_path / "bomb.yaml"
+    path.write_text(_alias_bomb() + "# padding\n" * 800)  # about the issue's 8.9 KB
+    t0 = time.perf_counter()
+    with pytest.raises(ConfigError) as err:
+        load_file(path)
+    assert time.perf_counter() - t0 < 0.5
+    assert str(err.value) == f"{path}:1: YAML aliases expand to more than {MAX_ALIAS_NODES} nodes"
+    # a few aliases are fine
+    doc = load_text("base: &b {x_m: 1.0}\nrobots: [*b, *b]\nmore: {<<: *b, y_m: 2}\n")
+    assert doc["robots"].plain() == [{"x_m": 1.0}, {"x_m": 1.0}]
+    assert doc["more"].plain() == {"x_m": 1.0, "y_m": 2}
+
+
+@pytest.mark.parametrize("text, message", [
+    ("a: &a [*a]\n", "<string>:1: a YAML alias refers to a node that contains it"),
+    ("[" * 150 + "]" * 150, "<string>:1: nested deeper than 100 levels"),
+    ("[" * 3000 + "]" * 3000, "<string>: nested deeper than 100 levels"),
+    ("a: 2001-02-30\n", "<string>:1: a: cannot read '2001-02-30': day is out of range for month"),
+    ("a: !!binary aGk=\n", "<string>:1: a: tag tag:yaml.org,2002:binary is not allowed: "
+                           "plain data only"),
+    ("a: \x00\n", "<string>: YAML: unacceptable character #x0000: special characters are not "
+                  "allowed"),
+])
+def test_hostile_yaml_is_one_line(text, message):
+    with pytest.raises(ConfigError) as err:
+        load_text(text)
+    assert str(err.value) == message
+
+
+def test_big_files_are_refused_before_parsing(tmp_path):
+    from hil.config import MAX_FILE_BYTES, load_file
+
+    path = tmp_path / "big.yaml"
+    path.write_text("a: 1\n" + "#" * MAX_FILE_BYTES + "\n")
+    with pytest.raises(ConfigError) as err:
+        load_file(path)
+    assert str(err.value).startswith(f"{path}: the file is ")
+    assert str(err.value).endswith(f"files above {MAX_FILE_BYTES} bytes (1 MiB) are refused")
+    with pytest.raises(ConfigError, match="the file is"):
+        load_text("#" * (MAX_FILE_BYTES + 1))
+    with pytest.raises(ConfigError, match="the file is"):
+        load_file("/dev/zero")  # no size to trust: the read is bounded
