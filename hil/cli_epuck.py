@@ -56,9 +56,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     probe.set_defaults(func=cmd_probe)
 
 
+#: Robots one ``hil fake epuck`` serves at most.
+MAX_FAKES = 64
+
+
 def cmd_fake_epuck(args: argparse.Namespace) -> int:
-    if args.count < 1:
-        raise HilError("fake epuck: --count must be at least 1")
+    if not 1 <= args.count <= MAX_FAKES:
+        raise HilError(f"fake epuck: --count must be 1 to {MAX_FAKES}, got {args.count}")
+    if args.tcp is not None and args.tcp != 0 and not (
+            1 <= args.tcp and args.tcp + args.count - 1 <= 65535):
+        top = args.tcp + args.count - 1
+        last = "" if args.count == 1 else f" (robot {args.count - 1} on {top})"
+        raise HilError(f"fake epuck: --tcp must be a port 1 to 65535 (0: any free port), got "
+                       f"{args.tcp}{last}")
     if args.wifi and (args.tcp is None or args.model != "epuck2"):
         raise HilError("fake epuck: --wifi needs --tcp PORT and --model epuck2")
     if not args.wifi_loop_s > 0:
