@@ -88,7 +88,8 @@ def test_runs_and_paper_values(exp):
     assert labels == ["C1-CA", "C1-NFC", "C1-ANFFC", "C2-CA", "C2-NFC", "C2-ANFFC"]
     assert exp.study.paper_values(RunSpec("C1", "ANFFC")) == {"ITSE": 1.2, "ITAE": 18.3}
     assert exp.study.paper_values(RunSpec("C2", "CA")) == {"ITSE": 50.9, "ITAE": 418.0}
-    assert exp.study.paper["table3"]["C1"]["NFC"]["ITSE"] == 231.6
+    nfc = exp.study.config.paper.tables()["table3"]["C1"].NFC
+    assert nfc is not None and nfc.ITSE == 231.6
 
 
 def test_unknown_controller_key(tmp_path):
@@ -164,6 +165,111 @@ def test_wrong_role_and_paper_case(tmp_path):
     expect_error(p, line_of(text, "  leader: L"), "graph.leader", "expected 'leader'")
     p, text = variant(tmp_path, "  table2:\n    C1:", "  table2:\n    C9:")
     expect_error(p, line_of(text, "    C9:"), "paper.table2.C9", "unknown case 'C9'")
+
+
+# every section's errors: (edit, the line's needle, field, message) -------------------------------
+_BLOCK_ADJ = ("  adjacency:\n    - [0, 1, 0, 1]\n    - [1, 0, 0, 0]\n    - [0, 0, 0, 1]\n"
+              "    - [0, 0, 0, 0]\n")
+SECTION_ERRORS = [
+    # robots: the initial head point
+    ("initial: {x_m: 0.0, y_m: 1.1, theta_rad: 0.0}", "initial: {x_m: 0.0, y_m: 1.1, phi: 0.0}",
+     "phi: 0.0", "robots.F1.initial.phi", "unknown key 'phi' .the initial head point is x_m"),
+    ("initial: {x_m: 0.0, y_m: 1.1, theta_rad: 0.0}", "initial: {x_m: 0.0, theta_rad: 0.0}",
+     "initial: {x_m: 0.0, theta_rad", "robots.F1.initial.y_m", "missing required field"),
+    # graph
+    ("followers: [F1, F2, F3]", "followers: [F1, F2, F2]", "followers: [F1",
+     "graph.followers[2]", "'F2' is listed twice"),
+    ("followers: [F1, F2, F3]", "followers: [F1, L, F3]", "followers: [F1",
+     "graph.followers[1]", "'L' is listed twice"),
+    ("followers: [F1, F2, F3]", "followers: [F1, F2]", "followers: [F1", "graph.followers",
+     "robot 'F3' is neither the leader nor a follower"),
+    ("F3: {role: follower,", "F3: {role: leader,", "followers: [F1", "graph.followers",
+     "robot 'F3' has role 'leader', expected 'follower'"),
+    ("  adjacency:\n", '  edges: ["F2 -> F1"]\n  adjacency:\n', "  edges:", "graph.edges",
+     "give exactly one of 'adjacency'"),
+    (_BLOCK_ADJ, '  edges: ["F2 -> F1", "L to F1"]\n', "  edges:", "graph.edges[1]",
+     "an edge is 'SENDER -> RECEIVER'"),
+    # formation
+    ("  L:  {x_m: 0.0, y_m: 0.0}\n", "  L:  {x_m: 0.0, y_m: 0.0}\n  F9: {x_m: 0.0, y_m: 0.0}\n",
+     "  F9:", "formation.F9", r"'F9' is not a robot of the graph \(F1, F2, F3, L\)"),
+    ("  F3: {x_m: -0.2, y_m: -0.2}", "  F3: {x_m: -0.2}", "  F3: {x_m: -0.2}",
+     "formation.F3.y_m", "missing required field"),
+    # controllers
+    ("    k_1_s: 1.0", "    k_1_s: 0", "k_1_s: 0", "controllers.CA.k_1_s", "must be > 0, got 0"),
+    ("    centres: [-1.0, -0.67, -0.33, 0.33, 0.67, 1.0]",
+     "    centres: [-1.0, -0.67, 0.33, 0.67, 1.0]", "    centres:", "controllers.NFC.centres",
+     "expected 6 numbers, got 5"),
+    ("    centres: [-1.0, -0.67, -0.33, 0.33, 0.67, 1.0]",
+     "    centres: [-1.0, -0.33, -0.67, 0.33, 0.67, 1.0]", "    centres:",
+     "controllers.NFC.centres", "centres must increase"),
+    ("    sigmas: 0.5", "    sigmas: -0.5", "    sigmas:", "controllers.NFC.sigmas",
+     "every value must be > 0"),
+    ("    law: direct", "    law: eq35", "    law: eq35", "controllers.NFC.law",
+     "'eq35' is not one of direct, eq21"),
+    ("robust: {kind: boundary, boundary_width: 0.05}", "robust: {kind: boundary}",
+     "robust: {kind: boundary}", "controllers.ANFFC.robust.boundary_width",
+     "missing required field"),
+    ("    coupling: solve", "    coupling: central", "coupling: central",
+     "controllers.ANFFC.coupling", "'central' is not one of previous, solve"),
+    ("    r1: 0.03", "    r1: -0.03", "r1: -0.03", "controllers.ANFFC.r1", "must be >= 0"),
+    # agents
+    ("agents:\n  saturation: scale", "agents:\n  saturation: wrap", "saturation: wrap",
+     "agents.saturation", "'wrap' is not one of clip, none, scale"),
+    ("  anti_windup: true\n\n", "  anti_windup: 1\n\n", "  anti_windup: 1",
+     "agents.anti_windup", "expected true or false, got a number"),
+    ("  anti_windup: true\n\n", "  anti_wind_up: true\n\n", "  anti_wind_up:",
+     "agents.anti_wind_up", r"unknown key \(did you mean 'anti_windup'\?\)"),
+    # cases
+    ("  C1:\n    description", "  C-1:\n    description", "    description: constant",
+     "cases.C-1", "case names must be identifiers"),
+    ('leader_velocity: {x_m_s: "0.1", y_m_s: "0.04"}', 'leader_velocity: {x_m_s: "0.1"}',
+     'leader_velocity: {x_m_s: "0.1"}', "cases.C1.leader_velocity.y_m_s",
+     "missing required field"),
+    ('{x_m_s: "0.1", y_m_s: "0.04"}', '{x_m_s: true, y_m_s: "0.04"}', "x_m_s: true",
+     "cases.C1.leader_velocity.x_m_s", "got a boolean"),
+    # uncertainty
+    ("  amplitude_m_s: 0.03", "  amplitude_m_s: -0.03", "amplitude_m_s: -0.03",
+     "uncertainty.amplitude_m_s", "must be >= 0"),
+    ("  distribution: uniform", "  distribution: gauss", "distribution: gauss",
+     "uncertainty.distribution", "'gauss' is not one of uniform"),
+    # metrics and plots
+    ("  integration: trapezoid", "  integration: simpson", "integration: simpson",
+     "metrics.integration", "'simpson' is not one of rectangle, trapezoid"),
+    ("  converge_window_s: 1.0", "  converge_window_s: 0", "converge_window_s: 0",
+     "metrics.converge_window_s", "must be > 0, got 0"),
+    ("  converge_ratio: 0.2", "  converge_ratio: x", "converge_ratio: x",
+     "metrics.converge_ratio", "expected a number, got a string"),
+    ("  snapshots_s: [0.0, 5.0, 9.9]", "  snapshots_s: 5", "snapshots_s: 5", "plots.snapshots_s",
+     "expected a list, got a number"),
+    ("  snapshots_s: [0.0, 5.0, 9.9]", "  snapshot_s: [0.0]", "snapshot_s:", "plots.snapshot_s",
+     r"unknown key \(did you mean 'snapshots_s'\?\)"),
+    # paper
+    ("  compare: table2", "  compare: table9", "compare: table9", "paper.compare",
+     "'table9' is not one of table2, table3"),
+    ("C1: {CA: {ITSE: 47.4,", "C1: {PID: {ITSE: 47.4,", "C1: {PID:", "paper.table2.C1.PID",
+     "unknown key"),
+    ("C1: {CA: {ITSE: 47.4,", "C1: {CA: {ITSX: 47.4,", "C1: {CA: {ITSX", "paper.table2.C1.CA.ITSX",
+     "unknown key"),
+    ("C1: {CA: {ITSE: 47.4,", "C1: {CA: {ITSE: -47.4,", "ITSE: -47.4",
+     "paper.table2.C1.CA.ITSE", "must be >= 0"),
+    ("  table3:\n", "  table4: 5\n  table3:\n", "  table4: 5", "paper.table4",
+     "expected a mapping, got a number"),
+]
+
+
+@pytest.mark.parametrize("old,new,needle,field,message", SECTION_ERRORS,
+                         ids=[e[3] for e in SECTION_ERRORS])
+def test_section_errors(tmp_path, old, new, needle, field, message):
+    p, text = variant(tmp_path, old, new)
+    expect_error(p, line_of(text, needle), field, message)
+
+
+def test_no_controller(tmp_path):
+    text = EXP.read_text()
+    block = text[text.index("controllers:\n"):text.index("\n# How agents")]
+    p, text = variant(tmp_path, block, "controllers: {}\n")
+    expect_error(p, line_of(text, "controllers: {}"), "controllers",
+                 r"expected a mapping of controllers \(CA, NFC, ANFFC\)")
 
 
 # world and states ---------------------------------------------------------------------------------

@@ -107,6 +107,10 @@ def _edge_pairs(edges: list[str]) -> list[tuple[str, str] | tuple[str, str, floa
     return pairs
 
 
+_ONE_FORM = ("give exactly one of 'adjacency' (rows in the order followers, leader) or 'edges' "
+             "('SENDER -> RECEIVER')")
+
+
 @dataclass(frozen=True)
 class Topology:
     """Robots and links: ``A_ff`` (followers × followers), ``b`` pinning to the leader."""
@@ -176,6 +180,9 @@ class Graph(Section):
     @field_validator("adjacency", "edges")
     @classmethod
     def _spanning_tree(cls, value: list[Any] | None, info: ValidationInfo) -> list[Any] | None:
+        if value is not None and info.field_name == "edges" and \
+                info.data.get("adjacency") is not None:
+            raise ValueError(_ONE_FORM)
         leader, followers = info.data.get("leader"), info.data.get("followers")
         if value is None or leader is None or followers is None:
             return value
@@ -188,8 +195,7 @@ class Graph(Section):
     @model_validator(mode="after")
     def _one_form(self) -> Graph:
         if (self.adjacency is None) == (self.edges is None):
-            raise ValueError("give exactly one of 'adjacency' (rows in the order followers, "
-                             "leader) or 'edges' ('SENDER -> RECEIVER')")
+            raise ValueError(_ONE_FORM)
         return self
 
     def names(self) -> list[str]:
@@ -489,13 +495,18 @@ class P1Config(Section):
     formation: dict[str, Offset] = Field(description="desired head point of every robot of the "
                                          "graph, leader included [m]")
     controllers: Controllers = Field(description="the controllers compared")
-    agents: Agents = Field(default_factory=Agents, description="wheel limit and u_n")
+    agents: Agents = Field(default_factory=Agents, description="how agents meet the wheel "
+                           "limit and where the leader velocity u_n comes from")
     cases: dict[str, Case] = Field(description="the leader motions (e.g. C1, C2)")
     uncertainty: Uncertainty | None = Field(None, description="velocity disturbance δ "
                                             "(default none)")
-    paper: Paper = Field(default_factory=Paper, description="published values")
-    metrics: Metrics = Field(default_factory=Metrics, description="indices and convergence")
-    plots: Plots = Field(default_factory=Plots, description="figures")
+    paper: Paper = Field(default_factory=Paper, description=(
+        "published values: besides compare, any number of tables <table>: {<case>: "
+        "{CA|NFC|ANFFC: {ITSE, ITAE}}} (e.g. table2 simulation, table3 e-puck experiment); "
+        "ITSE [m²·s²], ITAE [m·s²], each ≥ 0"))
+    metrics: Metrics = Field(default_factory=Metrics, description="how the indices are "
+                             "integrated and when the formation counts as converged")
+    plots: Plots = Field(default_factory=Plots, description="the figures' formation snapshots")
 
     @field_validator("formation")
     @classmethod
