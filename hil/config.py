@@ -98,6 +98,14 @@ class Node:
                 return self._children[int(index)].find(rest.lstrip("."))
         return None
 
+    def place(self, exc: ConfigError) -> ConfigError:
+        """``exc`` (an error naming only its field) with the file and line of that field here."""
+        if exc.line is not None or not exc.field:
+            return exc
+        node = self.find(exc.field)
+        return ConfigError(exc.message, file=self.file,
+                           line=node.line if node is not None else None, field=exc.field)
+
     def key_line(self, key: Any, default: int) -> int:
         """The line where ``key`` of this mapping was written."""
         return self._key_lines.get(key, default)

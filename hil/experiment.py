@@ -20,6 +20,7 @@ from pydantic import ValidationInfo, create_model, field_validator
 from hil.config import Node, load_file
 from hil.errors import ConfigError
 from hil.pose_sources import PoseSpec, read_pose_source
+from hil.safety import SafetySection
 from hil.schema import Field, Section, parse
 from hil.studies import get_study, study_names
 from hil.studies.base import LinkSpec, RobotSpec, Setup, Study
@@ -75,6 +76,8 @@ class Header(Section):
     sim: SimSection = Field(default_factory=SimSection, description="the simulated backend")
     robots: dict[str, Any] = Field(description="the robots, by name (see the study's robot keys)")
     bus: BusSection = Field(default_factory=BusSection, description="the Zenoh bus's links")
+    safety: SafetySection = Field(default_factory=SafetySection, description=(
+        "limits enforced between every agent and its device (a lab file may tighten them)"))
 
     @field_validator("experiment")
     @classmethod
@@ -121,6 +124,7 @@ class Experiment:
     pose: PoseSpec
     sim_device: dict[str, str]
     description: str = ""
+    safety: SafetySection = SafetySection()
 
     # the generic values every part of the runner reads
     @property
@@ -210,15 +214,6 @@ def _links(doc: Node, header: Header, robots: Mapping[str, RobotSpec]) -> tuple[
     return links, default
 
 
-def _placed(exc: ConfigError, doc: Node) -> ConfigError:
-    """A study's error that names only its field, given the file and line of that field."""
-    if exc.line is not None or not exc.field:
-        return exc
-    node = doc.find(exc.field)
-    return ConfigError(exc.message, file=exc.file or doc.file,
-                       line=node.line if node is not None else None, field=exc.field)
-
-
 def load_experiment(path: str | Path) -> Experiment:
     """Read and validate an experiment file; every error is one line naming file:line:field."""
     p = Path(path)
@@ -251,7 +246,7 @@ def load_experiment(path: str | Path) -> Experiment:
         try:
             study.configure(config, setup)
         except ConfigError as exc:
-            raise _placed(exc, doc) from None
+            raise doc.place(exc) from None
     return Experiment(name=header.experiment, study=study, path=p, doc=doc, setup=setup,
-                      pose=pose, sim_device=sim_device,
+                      pose=pose, sim_device=sim_device, safety=header.safety,
                       description=header.description)

@@ -13,6 +13,7 @@ from pydantic import field_validator
 from hil.bus import BusEndpoints, free_port
 from hil.config import Node, load_file
 from hil.errors import ConfigError
+from hil.safety import SafetySection
 from hil.schema import Field, Section, parse
 from hil.studies.base import RobotSpec
 
@@ -61,6 +62,8 @@ class LabFile(Section):
         "where robot states come from in this lab (camera or odometry); replaces the "
         "experiment's on hardware, so one experiment file runs unchanged"))
     bus: LabBus = Field(default_factory=LabBus, description="the lab's Zenoh bus")
+    safety: SafetySection = Field(default_factory=SafetySection, description=(
+        "this lab's limits: each may only tighten the experiment's"))
     description: str = Field("", description="free text")
 
 

@@ -37,6 +37,7 @@ from hil.experiment import Experiment
 from hil.lab import Lab, load_lab
 from hil.pose_sources import PoseContext, PoseSpec, checked, lab_pose_source
 from hil.recorder import RunRecorder, read_run
+from hil.safety import SafetyLayer, SafetySection, tightened
 from hil.studies.base import AgentLogic, Check, RunResult, RunSpec
 from hil.summary import write_summary
 from sim_backends.base import World
@@ -71,6 +72,8 @@ class RunOutcome:
     detail: str = ""
     #: The error that ended the run, re-raised after the summary when it is the user's input.
     error: BaseException | None = None
+    #: Safety interventions: robot → kind → count.
+    safety: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
 class _Tap:
@@ -189,6 +192,13 @@ class Runner:
         elif options.backend != "sim":
             raise HilError(f"unknown backend '{options.backend}' (sim or hardware)")
         self.pose = checked(pose, self._pose_context(pose))
+        self.limits: SafetySection = exp.safety
+        if self.lab is not None:
+            try:
+                self.limits = tightened(exp.safety, self.lab.spec.safety, str(self.lab.path))
+            except ConfigError as exc:
+                raise self.lab.doc.place(exc) from None
+        self.safety = SafetyLayer(self.limits)
         self.run_id = f"{exp.name}-{uuid.uuid4().hex[:8]}"
         self.on_tick: Callable[[RunSpec, int], None] | None = None
         self._sent: dict[tuple[str, int], int] = {}
@@ -293,7 +303,8 @@ class Runner:
                       "metrics": o.metrics, "paper": o.paper, "status": o.status,
                       "folder": o.folder.name, "wall_time_s": round(o.wall_time_s, 3),
                       "missed_deadlines": o.missed_deadlines,
-                      **({"detail": o.detail} if o.detail else {})}
+                      **({"detail": o.detail} if o.detail else {}),
+                      **({"safety": o.safety} if o.safety else {})}
                      for o in outcomes],
             "checks": [c.as_dict() for c in checks],
         }
@@ -304,6 +315,7 @@ class Runner:
         exp, opts = self.exp, self.opts
         self._sent = {}
         self._tick, self._t, self._stop_recorded = -1, 0.0, False
+        self.safety = SafetyLayer(self.limits)  # fresh per run: its counts are the run's
         folder = opts.out / spec.label
         wall0 = time.perf_counter()
         sim = opts.backend == "sim"
@@ -354,6 +366,7 @@ class Runner:
                     recorder.record(kind, msg)
                 recorder.flush()
             outcome.missed_deadlines = clock.missed_deadlines
+            outcome.safety = self.safety.counts
         outcome.wall_time_s = time.perf_counter() - wall0
         data = read_run(folder, spec)
         if data.states:
@@ -435,7 +448,7 @@ class Runner:
                     prev[name] = state
                     self._put(bus, "state", name, {"robot": name, "tick": k, "t_s": t, **state})
                 if k < ticks:
-                    self._agents_step(k, t, agents, ports, devices, bus, wait_s, lockstep)
+                    self._agents_step(k, t, agents, ports, devices, bus, wait_s, lockstep, prev)
                     seq = self._device_events(k, t, devices, bus, seq)
                     if k % stats_every == 0:
                         for name, dev in devices.items():
@@ -471,7 +484,8 @@ class Runner:
 
     def _agents_step(self, k: int, t: float, agents: list[AgentLogic],
                      ports: Mapping[str, AgentPort], devices: Mapping[str, Device], bus: RunBus,
-                     wait_s: float, lockstep: bool) -> None:
+                     wait_s: float, lockstep: bool,
+                     states_now: Mapping[str, Mapping[str, float]]) -> None:
         received: dict[str, dict[str, Any]] = {}
         for agent in agents:  # phase 1: local terms of coupled controllers
             port = ports[agent.robot]
@@ -497,17 +511,31 @@ class Runner:
                                           f"from {', '.join(late)}")
                 aux = {s: m for s, m in port.aux.delivered(t).items() if m.get("tick") == k}
             cmd = agent.command(t, received[agent.robot], aux)
-            device = devices.get(agent.robot)
-            if device is not None:
-                missing = [k for k in device.required_command_keys() if k not in cmd]
-                if missing:
-                    raise HilError(f"robot {agent.robot}: {type(agent).__name__}'s command at "
-                                   f"tick {k} lacks {', '.join(missing)} (its device "
-                                   f"'{device.kind}' needs them)")
-            applied = device.apply(cmd) if device is not None else {}
-            msg: dict[str, Any] = {"robot": agent.robot, "tick": k, "t_s": t, **cmd}
-            msg.update({f"applied_{key}": v for key, v in applied.items()})
-            self._put(bus, "cmd", agent.robot, msg)
+            self._command(agent, k, t, cmd, devices.get(agent.robot), bus, states_now)
+
+    def _command(self, agent: AgentLogic, k: int, t: float, cmd: dict[str, float],
+                 device: Device | None, bus: RunBus,
+                 states_now: Mapping[str, Mapping[str, float]]) -> None:
+        """Check the command against the device, pass it through the safety layer, apply it,
+        and record what was asked and what was applied."""
+        if device is not None:
+            missing = [key for key in device.required_command_keys() if key not in cmd]
+            if missing:
+                raise HilError(f"robot {agent.robot}: {type(agent).__name__}'s command at "
+                               f"tick {k} lacks {', '.join(missing)} (its device "
+                               f"'{device.kind}' needs them)")
+        sent = cmd
+        msg: dict[str, Any] = {"robot": agent.robot, "tick": k, "t_s": t, **cmd}
+        if self.safety.active:
+            sent, notes = self.safety.filter(agent.robot, cmd, device, states_now,
+                                             self.exp.period_s)
+            for note in notes:
+                self._event(bus, note.robot, k, t, f"safety_{note.kind}", note.detail)
+            if notes:
+                msg["safety_interventions"] = float(len(notes))
+        applied = device.apply(sent) if device is not None else {}
+        msg.update({f"applied_{key}": v for key, v in applied.items()})
+        self._put(bus, "cmd", agent.robot, msg)
 
     def _device_events(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus,
                        seq: int) -> int:
