@@ -57,10 +57,35 @@ def format_checks(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_verifier(summary: dict[str, Any]) -> str:
+    """One line per run: what the post-run verifier found (hil/verifier.py)."""
+    lines = []
+    for run in summary.get("runs", []):
+        v = run.get("verifier")
+        if not v:
+            continue
+        items = [f"closest {_num(v.get('closest_approach_m'))} m"]
+        for key, label in (("periods_below_min_distance", "below min distance"),
+                           ("robot_periods_outside_geofence", "outside geofence"),
+                           ("stale_pose_periods", "stale poses"),
+                           ("deadline_misses", "deadline misses"),
+                           ("safety_stops", "safety stops")):
+            if v.get(key):
+                items.append(f"{label} {v[key]}")
+        for key, label in (("safety_interventions", "safety"), ("link_faults", "link")):
+            if v.get(key):
+                items.append(f"{label} " + ", ".join(f"{k} {n}" for k, n in v[key].items()))
+        lines.append(f"  {run['case']}-{run['controller']}: " + "; ".join(items))
+    return "verifier:\n" + "\n".join(lines) if lines else ""
+
+
 def format_report(summary: dict[str, Any]) -> str:
     head = (f"{summary['experiment']} on the {summary['backend']} backend, seed "
             f"{summary['seed']}: {summary['status']}")
     parts = [head, "", format_table(summary)]
+    verifier = format_verifier(summary)
+    if verifier:
+        parts += ["", verifier]
     checks = format_checks(summary)
     if checks:
         parts += ["", checks]

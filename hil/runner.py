@@ -40,6 +40,7 @@ from hil.recorder import RunRecorder, read_run
 from hil.safety import SafetyLayer, SafetySection, tightened
 from hil.studies.base import AgentLogic, Check, RunResult, RunSpec
 from hil.summary import write_summary
+from hil.verifier import verify
 from sim_backends.base import World
 
 KIND_ORDER = {"state": 0, "aux": 1, "cmd": 2, "event": 3}
@@ -74,6 +75,8 @@ class RunOutcome:
     error: BaseException | None = None
     #: Safety interventions: robot → kind → count.
     safety: dict[str, dict[str, int]] = field(default_factory=dict)
+    #: The post-run verifier's findings (hil/verifier.py).
+    verifier: dict[str, Any] = field(default_factory=dict)
 
 
 class _Tap:
@@ -304,7 +307,8 @@ class Runner:
                       "folder": o.folder.name, "wall_time_s": round(o.wall_time_s, 3),
                       "missed_deadlines": o.missed_deadlines,
                       **({"detail": o.detail} if o.detail else {}),
-                      **({"safety": o.safety} if o.safety else {})}
+                      **({"safety": o.safety} if o.safety else {}),
+                      **({"verifier": o.verifier} if o.verifier else {})}
                      for o in outcomes],
             "checks": [c.as_dict() for c in checks],
         }
@@ -369,6 +373,7 @@ class Runner:
             outcome.safety = self.safety.counts
         outcome.wall_time_s = time.perf_counter() - wall0
         data = read_run(folder, spec)
+        outcome.verifier = verify(data, self.limits)
         if data.states:
             outcome.metrics = exp.study.metrics(data)
         outcome.paper = exp.study.paper_values(spec)
