@@ -96,6 +96,9 @@ class MotionCard(ABC):
         """Card-level problems noticed since the last call (lost link, heartbeat, EMCY …)."""
         return []
 
+    def idle(self) -> None:  # noqa: B027 - optional hook
+        """The control loop pauses on purpose (e.g. after ``move_to``, before a run)."""
+
     def warnings(self) -> list[str]:
         """Drive warnings noticed since the last call (e.g. a temperature EMCY): events, no stop."""
         return []
@@ -185,8 +188,11 @@ class ScaraArm(Device):
         return out
 
     def home(self) -> bool:
-        """Home every axis with the card's procedure."""
-        return all(self.card.home(axis) for axis in range(len(self.joints)))
+        """Home every axis with the card's procedure (stops at the first that fails)."""
+        try:
+            return all(self.card.home(axis) for axis in range(len(self.joints)))
+        finally:
+            self.card.idle()
 
     #: move_to's PID gains per joint [N·m/rad, N·m·s/rad, N·m/(rad·s)] and torque bound [N·m]
     MOVE_KP: ClassVar[tuple[float, ...]] = (60.0, 30.0)
@@ -216,6 +222,11 @@ class ScaraArm(Device):
         n = len(self.joints)
         if len(target) != n:
             raise ValueError(f"{self.name}: move_to needs {n} joint positions, got {len(target)}")
+        st = self.read()
+        if all(abs(target[a] - st[f"q{j}_rad"]) <= tol_rad
+               and abs(st[f"dq{j}_rad_s"]) <= self.MOVE_SETTLE_RAD_S
+               for a, j in enumerate(self.joints)):
+            return [st[f"q{j}_rad"] for j in self.joints]   # already there: command nothing
         integral = [0.0] * n
         t = 0.0
         wall0 = time.monotonic()
@@ -231,6 +242,7 @@ class ScaraArm(Device):
                 settled += 1
                 if settled >= 3:
                     self.apply({f"tau{j}_nm": 0.0 for j in self.joints})
+                    self.card.idle()
                     return q
             else:
                 settled = 0
@@ -269,6 +281,9 @@ class ScaraArm(Device):
             st = self.card.status(axis)
             if st.fault:
                 self._trip(f"joint {j} drive fault: {st.fault}")
+            if st.state and not st.enabled:
+                self._trip(f"joint {j} drive is not enabled ({st.state}, statusword "
+                           f"0x{st.statusword:04X}): it stopped by itself")
             if st.limit_negative or st.limit_positive:
                 side = "negative" if st.limit_negative else "positive"
                 self._trip(f"joint {j} reached its {side} limit switch "

@@ -222,6 +222,7 @@ class TapBus(can.BusABC):
         self.inner = inner
         self.listeners: list[can.Listener] = []
         self.tx_listeners: list[can.Listener] = []
+        self._lock = threading.Lock()   # senders and the receive thread share the listeners
         super().__init__(channel=getattr(inner, "channel_info", "tap"))
         self.channel_info = f"tap({inner.channel_info})"
 
@@ -232,14 +233,16 @@ class TapBus(can.BusABC):
                               is_extended_id=msg.is_extended_id, data=msg.data,
                               is_remote_frame=msg.is_remote_frame, is_rx=False,
                               channel=msg.channel, dlc=msg.dlc)
-            for lst in list(self.tx_listeners):
-                lst.on_message_received(out)
+            with self._lock:
+                for lst in list(self.tx_listeners):
+                    lst.on_message_received(out)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         msg = self.inner.recv(timeout)
-        if msg is not None:
-            for lst in list(self.listeners):
-                lst.on_message_received(msg)
+        if msg is not None and self.listeners:
+            with self._lock:
+                for lst in list(self.listeners):
+                    lst.on_message_received(msg)
         return msg, True
 
     @property
@@ -339,6 +342,7 @@ class Cia402Card(MotionCard):
         self._hb_stop = threading.Event()
         self._hb_thread: threading.Thread | None = None
         self._last_exchange = 0.0
+        self._loop_armed = False     # the host heartbeat follows the control loop once it runs
         self._sync_stamps: collections.deque[float] = collections.deque(maxlen=200_000)
         self._log_writer: Any = None
         self.cycles = 0
@@ -608,8 +612,8 @@ class Cia402Card(MotionCard):
             net = self.network
             if net is None or self._bus_problem:
                 return
-            if self.timer_sync and self._monitoring and time.monotonic() - self._last_exchange \
-                    > stall:
+            if self.timer_sync and self._loop_armed and \
+                    time.monotonic() - self._last_exchange > stall:
                 continue  # the control loop stalled: let the drives' consumers run out
             try:
                 net.send_message(cob, b"\x05")   # NMT state OPERATIONAL
@@ -730,7 +734,13 @@ class Cia402Card(MotionCard):
         :raises DeviceTimeoutError: a drive's TPDOs did not come.
         """
         self._last_exchange = time.monotonic()
+        self._loop_armed = True
         self._cycle(wait=not self.timer_sync)
+
+    def idle(self) -> None:
+        """The control loop pauses on purpose (between move_to and a run): the host heartbeat no
+        longer waits for exchanges until the next ``exchange``."""
+        self._loop_armed = False
 
     def _cycle(self, wait: bool = True) -> None:
         net = self.network
@@ -738,6 +748,7 @@ class Cia402Card(MotionCard):
             raise DeviceOperationError(self.name, "CAN network is not open")
         if self._bus_problem:
             raise DeviceOperationError(self.name, self._bus_problem)
+        self._last_exchange = time.monotonic()
         with self._cond:
             before = [list(ax.rx) for ax in self.axes]
         try:
@@ -803,7 +814,8 @@ class Cia402Card(MotionCard):
             if state in ("FAULT", "FAULT REACTION ACTIVE") and target != "SWITCH ON DISABLED":
                 raise DeviceOperationError(self.name, f"node {ax.nid}: drive in {state} "
                                                       f"(statusword 0x{ax.fb[c.STATUSWORD]:04X}"
-                                                      f"{self._emcy_text(ax)}); reset first")
+                                                      f"{self._emcy_text(ax)}); reset it first "
+                                                      "(hil arm reset, or reset_faults=1)")
             nxt = self._next_state(ax, state, target)
             if state in stuck and nxt != "SWITCH ON DISABLED":
                 # the direct transition did not happen (e.g. a drive that takes only a new

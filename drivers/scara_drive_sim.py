@@ -251,6 +251,13 @@ class SimulatedDrive:
         self.heartbeat_lost.clear()
         self.switch_on_due, self.homing, self.hold_cw = None, None, None
 
+    def reset_communication(self) -> None:
+        """NMT reset communication: PDO and heartbeat settings go (0x1000-0x1FFF), the drive's
+        CiA 402 state stays (a FAULT survives it)."""
+        self.pending.clear()
+        self.heartbeat_seen.clear()
+        self.heartbeat_lost.clear()
+
     def fault(self, code: int, detail: bytes = b"") -> None:
         """Enter FAULT (fault reaction: torque off at once) and send the EMCY."""
         if self.state == "FAULT":
@@ -525,8 +532,9 @@ class DriveRack:
 
     def __init__(self, channel: str, plant: ScaraPlant, node_ids: list[int], *,
                  interface: str = "virtual", behaviour: DriveBehaviour | None = None,
-                 plant_step_s: float = 0.0) -> None:
+                 plant_step_s: float = 0.0, bus_options: dict[str, Any] | None = None) -> None:
         self.channel, self.interface = channel, interface
+        self.bus_options = dict(bus_options or {})
         self.plant = plant
         self.drives = [SimulatedDrive(nid, axis, plant, behaviour)
                        for axis, nid in enumerate(node_ids)]
@@ -546,7 +554,7 @@ class DriveRack:
             return
         net = canopen.Network()
         net.NOTIFIER_CYCLE = 0.05
-        net.connect(channel=self.channel, interface=self.interface)
+        net.connect(channel=self.channel, interface=self.interface, **self.bus_options)
         self.network = net
         for d in self.drives:
             net.add_node(d.node)
@@ -586,7 +594,10 @@ class DriveRack:
         for index in list(d.node.data_store):
             if not comm_only or 0x1000 <= index <= 0x1FFF:
                 del d.node.data_store[index]
-        d.boot()
+        if comm_only:   # the application (CiA 402 state, mode, a FAULT) is not reset
+            d.reset_communication()
+        else:
+            d.boot()
         d.node.nmt.send_command(0x81)   # INITIALISING: sends the boot-up frame
         d.node.nmt.send_command(0x80)   # → PRE-OPERATIONAL, starts the 0x1017 heartbeat
 

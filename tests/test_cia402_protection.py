@@ -187,3 +187,53 @@ def test_emcy_warn_list_overrides_the_error_register():
 ])
 def test_classify_emcy(code, register, kind):
     assert c.classify_emcy(code, register).kind == kind
+
+
+def test_a_drive_left_in_fault_blocks_open_with_a_hint_and_reset_faults_clears_it():
+    dev, plant = _open()
+    try:
+        dev.rack.drive(2).fault(0x2310)
+        dev.card.on_close = None              # the drives stay powered
+        dev.card.close()                      # the run ends; the drive stays in FAULT
+        with pytest.raises(Exception, match=r"arm: node 2: drive in FAULT .*reset it first "
+                                            r"\(hil arm reset, or reset_faults=1\)"):
+            dev.card.open()
+        assert dev.rack.drive(2).state == "FAULT"   # NMT reset communication keeps it
+        dev.card.opts.reset_faults = True
+        dev.card.open()
+        assert dev.card.status(1).state == "OPERATION ENABLED"
+    finally:
+        dev.close()
+        dev.rack.stop()
+
+
+def test_a_drive_that_stopped_by_itself_ends_the_run():
+    dev, plant = _open()
+    try:
+        _run(dev, 2)
+        dev.rack.drive(1).abort_connection("test")     # e.g. its own consumer ran out
+        with pytest.raises(SafetyStop, match=r"joint 1 drive is not enabled \(QUICK STOP ACTIVE"):
+            _run(dev, 3)
+    finally:
+        dev.close()
+
+
+def test_drive_timestamps_far_from_host_time_do_not_trip_the_heartbeat_check():
+    # PCAN stamps frames from the adapter's boot; here the drives' frames keep timestamp 0.0
+    from drivers.scara_drive_sim import DriveRack
+
+    dev, plant = _open()
+    try:
+        assert isinstance(dev.rack, DriveRack)
+    finally:
+        dev.close()
+    rack = DriveRack("ts-test", plant, [1, 2], bus_options={"preserve_timestamps": True})
+    dev.rack, dev.card.bus_kwargs = rack, {"channel": "ts-test", "interface": "virtual"}
+    dev.card.on_close = rack.stop
+    dev.open()
+    try:
+        time.sleep(0.25)
+        _run(dev, 5)
+        assert dev.card.axes[0].node.nmt.timestamp == 0.0   # what the bus said
+    finally:
+        dev.close()
