@@ -11,8 +11,8 @@ from hil.runner import Runner, RunOptions
 
 def test_verifier_section_from_a_run(follow_yaml, tmp_path):
     # the follower keeps ~0.1 m behind the leader: closer than 0.15 m, and the leader leaves a
-    # 0.3 m fence; neither limit acts on the wheels here (no max set), only the verifier counts
-    exp = load_experiment(follow_yaml("safety: {geofence_m: [-1.0, -1.0, 0.3, 1.0]}\n"))
+    # 0.22 m fence; neither limit acts on the wheels here (no max set), only the verifier counts
+    exp = load_experiment(follow_yaml("safety: {geofence_m: [-1.0, -1.0, 0.22, 1.0]}\n"))
     summary = Runner(exp, RunOptions(out=tmp_path / "o", progress=False)).run()
     v = summary["runs"][0]["verifier"]
     assert 0.05 < v["closest_approach_m"] < 0.2
