@@ -162,7 +162,8 @@ class Node:
         if not isinstance(self.value, str):
             raise self.error(f"expected a string, got {kind_of(self.value)}")
         if choices is not None and self.value not in choices:
-            raise self.error(f"'{self.value}' is not one of {', '.join(sorted(choices))}")
+            raise self.error(f"'{_one_line(self.value)}' is not one of "
+                             f"{', '.join(sorted(choices))}")
         return self.value
 
     def as_bool(self) -> bool:
@@ -220,12 +221,17 @@ def kind_of(value: Any) -> str:
     if isinstance(value, int | float):
         return f"a number ({value})"
     if isinstance(value, str):
-        return f"a string ('{value}')"
+        return f"a string ('{_one_line(value)}')"
     if isinstance(value, list):
         return "a list"
     if isinstance(value, dict):
         return "a mapping"
     return type(value).__name__
+
+
+def _one_line(text: str) -> str:
+    """``text`` as it may appear in a one-line message (control characters escaped)."""
+    return text if text.isprintable() else repr(text)[1:-1]
 
 
 def _nearest(word: str, options: set[str]) -> str | None:
@@ -317,6 +323,10 @@ def _build(node: yaml.Node, loader: _Loader, file: str, path: str,
             if not isinstance(key, str | int | float):
                 raise ConfigError("mapping keys must be plain strings or numbers",
                                   file=file, line=key_node.start_mark.line + 1, field=path)
+            if isinstance(key, str) and not key.isprintable():
+                raise ConfigError(f"mapping key '{_one_line(key)}' is not one line of "
+                                  "printable text", file=file,
+                                  line=key_node.start_mark.line + 1, field=path)
             if key in children:
                 raise ConfigError("duplicate key", file=file, line=key_node.start_mark.line + 1,
                                   field=f"{path}.{key}" if path else str(key))
