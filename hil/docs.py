@@ -60,9 +60,6 @@ def reference() -> str:
         if not study.__module__.startswith("hil."):
             continue  # a plug-in's own package documents its sections
         out += [f"### `study: {name}`", "", _doc(study), ""]
-        if "Config" not in dir(study):  # TRANSITION: a study not yet on typed sections
-            out += ["(sections not yet typed)", ""]
-            continue
         if study.Robot is not RobotSection:
             out += ["Robots (`robots.<name>`):", ""] + _table(study.Robot)
         out += _table(study.Config)

@@ -178,19 +178,12 @@ def _load_with_extends(path: Path, seen: tuple[Path, ...] = ()) -> Node:
     return _merge(_load_with_extends(base_path, seen + (path.resolve(),)), doc)
 
 
-def _section_names(study: type[Study[Any]]) -> tuple[str, ...]:
-    legacy = study.__dict__.get("sections")
-    if isinstance(legacy, tuple):  # TRANSITION: a study not yet on typed sections
-        return legacy
-    return study.sections()
-
-
 def _file_model(study: type[Study[Any]]) -> type[Header]:
     """The whole file's model: the generic header, the study's robots and its sections."""
     robot: Any = study.Robot
     fields: dict[str, Any] = {
         "robots": (dict[str, robot], Field(description="the robots, by name"))}
-    for name in _section_names(study):
+    for name in study.sections():
         fields[name] = (Any, None)  # validated by the study's own Config, below
     model: type[Header] = create_model(f"{study.__name__}File", __base__=Header, **fields)
     return model
@@ -237,16 +230,12 @@ def load_experiment(path: str | Path) -> Experiment:
     pose_node = doc.get("pose_source", {"kind": "truth"})
     assert pose_node is not None
     pose = read_pose_source(pose_node)
-    if isinstance(type(study).__dict__.get("sections"), tuple):  # TRANSITION
-        study.setup = setup
-        study.configure(doc, robots)  # type: ignore[arg-type]
-    else:
-        sections = doc.subset(type(study).sections())
-        config = parse(sections, type(study).Config, context={"setup": setup})
-        try:
-            study.configure(config, setup)
-        except ConfigError as exc:
-            raise doc.place(exc) from None
+    sections = doc.subset(type(study).sections())
+    config = parse(sections, type(study).Config, context={"setup": setup})
+    try:
+        study.configure(config, setup)
+    except ConfigError as exc:
+        raise doc.place(exc) from None
     return Experiment(name=header.experiment, study=study, path=p, doc=doc, setup=setup,
                       pose=pose, sim_device=sim_device, safety=header.safety,
                       description=header.description)

@@ -264,7 +264,7 @@ class Runner:
         except KeyboardInterrupt:
             return RunOutcome(spec, "interrupted", folder,
                               detail=f"stopped by {self.interrupt.cause or 'the user'}")
-        except (ConfigError, _OpenError) as exc:
+        except (ConfigError, _SetupError) as exc:
             return RunOutcome(spec, "failed", folder, detail=str(exc), error=exc)
         except Exception as exc:  # noqa: BLE001 - the failure envelope: record, never lie
             return RunOutcome(spec, "failed", folder, detail=self._log_failure(exc))
@@ -403,7 +403,7 @@ class Runner:
             try:
                 devices[name] = open_device(url, name=name, **context)
             except (DeviceError, ValueError, OSError) as exc:
-                raise _OpenError(f"robot {name}: cannot open device '{url}': "
+                raise _SetupError(f"robot {name}: cannot open device '{url}': "
                                  f"{getattr(exc, 'message', exc)}") from None
             stack.callback(devices[name].close)
 
@@ -640,8 +640,9 @@ def prepare_folder(out: Path, overwrite: bool) -> Path:
     return out
 
 
-class _OpenError(HilError):
-    """A device that does not open: the user's device string or wiring (exit 2)."""
+class _SetupError(HilError):
+    """The run cannot start as wired: a device that does not open, an agent that does not
+    command what its device needs (the user's lab or experiment: exit 2)."""
 
 
 def check_commands(agents: list[AgentLogic], devices: Mapping[str, Device]) -> None:
@@ -649,11 +650,11 @@ def check_commands(agents: list[AgentLogic], devices: Mapping[str, Device]) -> N
     moves, naming the robot, the agent, the device and the keys."""
     for agent in agents:
         device = devices.get(agent.robot)
-        if device is None or not agent.command_keys:
-            continue  # TRANSITION: agents of studies not yet on the contract declare none
+        if device is None:
+            continue
         missing = [k for k in device.required_command_keys() if k not in agent.command_keys]
         if missing:
-            raise HilError(f"robot {agent.robot}: {type(agent).__name__} commands "
+            raise _SetupError(f"robot {agent.robot}: {type(agent).__name__} commands "
                            f"{', '.join(agent.command_keys)}, but its device '{device.kind}' "
                            f"needs {', '.join(missing)}")
 

@@ -109,3 +109,24 @@ def test_a_device_that_cannot_open_fails_the_summary_not_a_traceback(follow_yaml
     assert summary["runs"][0]["status"] == "failed"
     assert any(not c["passed"] and "cannot open device" in c["detail"]
                for c in summary["checks"])
+
+
+def test_an_agent_that_does_not_command_what_its_device_needs_stops_before_anything_moves(
+        follow_yaml, tmp_path, monkeypatch):
+    import pytest
+
+    from hil.errors import HilError
+    from tests import study_fixture
+
+    spy_device.LOG.clear()
+    monkeypatch.setattr(study_fixture.Follower, "command_keys", ("vx_m_s", "vy_m_s"))
+    runner = Runner(load_experiment(follow_yaml("sim: {device: 'spy+sim://'}\n")),
+                    RunOptions(out=tmp_path / "c", progress=False))
+    with pytest.raises(HilError, match=r"robot F: Follower commands vx_m_s, vy_m_s, but its "
+                                       r"device 'diffdrive' needs wheel_left_rad_s, "
+                                       r"wheel_right_rad_s"):
+        runner.run()
+    # nothing moved: the only wheel speeds any device got are the stops of closing
+    assert all(speeds == (0.0, 0.0) for log in spy_device.LOG.values() for speeds in log)
+    summary = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert summary["status"] == "failed"
