@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.errors import ConfigError
 from hil.experiment import load_experiment
 from hil.runner import Runner, RunOptions
 from tests import config_variants
@@ -51,13 +50,9 @@ def test_wrong_model(tmp_path):
 
 
 def test_update_time_not_a_whole_number_of_periods(tmp_path):
-    # raised from configure: the bus section is the runner's and Setup carries no line for a
-    # link, so the error names the field without file:line (see check_update_periods)
-    p, _ = variant(tmp_path, "default: {update_s: 2.0}", "default: {update_s: 3.0}")
-    with pytest.raises(ConfigError) as exc:
-        load_experiment(p)
-    assert str(exc.value) == ("bus.links.default.update_s: the update time must be a whole "
-                              "number of periods (period_s 2 s)")
+    p, text = variant(tmp_path, "default: {update_s: 2.0}", "default: {update_s: 3.0}")
+    expect_error(p, line_of(text, "update_s: 3.0"), "bus.links.default.update_s",
+                 "whole number of periods")
 
 
 def test_unknown_tuning_in_a_case(tmp_path):
@@ -164,8 +159,10 @@ def _short(tmp_path: Path, period: str = "1.0", extra: str = "") -> Path:
 
 
 def _commands(folder: Path, robot: str) -> list[dict[str, str]]:
+    """The robot's commands from its agent (not the stop row the runner sends at the end)."""
     with (folder / "commands.csv").open() as fh:
-        return [r for r in csv.DictReader(fh) if r["robot"] == robot]
+        return [r for r in csv.DictReader(fh)
+                if r["robot"] == robot and r.get("stop", "") != "1.0"]
 
 
 @pytest.fixture(scope="module")

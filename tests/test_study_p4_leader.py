@@ -10,7 +10,6 @@ import pytest
 import yaml
 
 from hil.cli import main
-from hil.errors import ConfigError
 from hil.experiment import load_experiment
 from hil.studies.base import RunSpec
 from tests import config_variants
@@ -106,11 +105,11 @@ def test_one_vehicle_is_not_a_selection(tmp_path):
         case["vehicles"] = {"V1": case["vehicles"]["V1"]}
     doc["paper"] = {}
     p = tmp_path / "one.yaml"
-    p.write_text(yaml.safe_dump(doc, sort_keys=False))  # the rules follow the inputs' order
-    with pytest.raises(ConfigError) as exc:
-        load_experiment(p)
-    # raised from configure (the robots are the runner's section): field, no line
-    assert str(exc.value) == "robots: leader selection needs at least two vehicles"
+    text = yaml.safe_dump(doc, sort_keys=False)  # the rules follow the inputs' order
+    p.write_text(text)
+    # raised from configure (the robots are the runner's section), placed at the robots
+    expect_error(p, line_of(text, "  V1:\n"), "robots",
+                 "leader selection needs at least two vehicles")
 
 
 # agents ---------------------------------------------------------------------------------------

@@ -35,8 +35,8 @@ from sim_backends.vehicle import Vehicle
 def check_update_periods(setup: Setup) -> None:
     """Every link's update time is a whole number of periods (update instants fall on ticks).
 
-    Raised from ``configure``: the bus section is the runner's, so the error names the field
-    but not its line.
+    Raised from ``configure`` (the bus section is the runner's): the error names the field and
+    the loader places it at that field's line.
     """
     links = {"default": setup.default_link}
     links.update({f"{src}->{dst}": spec for (src, dst), spec in setup.links.items()})
