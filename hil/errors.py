@@ -16,7 +16,8 @@ class ConfigError(HilError):
         if line is not None:
             where = f"{where}:{line}" if where else f"line {line}"
         parts = [p for p in (where, field, message) if p]
-        super().__init__(": ".join(parts))
+        # one line whatever the input: a key or value with a line break is shown escaped
+        super().__init__(": ".join(parts).replace("\r", "\\r").replace("\n", "\\n"))
 
 
 class CameraError(HilError):

@@ -82,8 +82,11 @@ class RunOutcome:
 class _Tap:
     """The recorder's own bus session: everything under the run prefix, counted per tick."""
 
-    def __init__(self, endpoints: BusEndpoints, prefix: str) -> None:
+    def __init__(self, endpoints: BusEndpoints, prefix: str,
+                 check: Callable[[zenoh.Sample], str | None]) -> None:
         self.prefix = prefix
+        self._check = check
+        self.rejections: list[str] = []  # samples that are not the run's: events, not data
         self.session = zenoh.open(zenoh_config(endpoints))
         self._cond = threading.Condition()
         self._pending: list[tuple[str, dict[str, Any]]] = []
@@ -92,6 +95,11 @@ class _Tap:
         self._sub = self.session.declare_subscriber(f"{prefix}/**", self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        reason = self._check(sample)
+        if reason is not None:
+            with self._cond:
+                self.rejections.append(f"{sample.key_expr}: {reason}")
+            return
         kind = str(sample.key_expr)[len(self.prefix) + 1:].split("/", 1)[0]
         msg = decode(sample.payload.to_bytes())
         with self._cond:
@@ -117,6 +125,11 @@ class _Tap:
 
         with self._cond:
             return self._cond.wait_for(done, timeout=timeout_s)
+
+    def drain_rejections(self) -> list[str]:
+        with self._cond:
+            out, self.rejections = self.rejections, []
+        return out
 
     def drain(self) -> list[tuple[str, dict[str, Any]]]:
         """Received messages in a deterministic order (tick, kind, robot, sequence)."""
@@ -338,7 +351,7 @@ class Runner:
             stack.callback(recorder.close)
             bus = stack.enter_context(RunBus(prefix, opts.endpoints))
             peer = bus.peer_endpoints()
-            tap = _Tap(peer, prefix)
+            tap = _Tap(peer, prefix, bus.check)
             stack.callback(tap.close)
             ports = self._open_ports(stack, agents, peer, prefix)
             self._join(bus, tap, agents, ports)
@@ -455,6 +468,7 @@ class Runner:
                 if k < ticks:
                     self._agents_step(k, t, agents, ports, devices, bus, wait_s, lockstep, prev)
                     seq = self._device_events(k, t, devices, bus, seq)
+                    self._bus_rejections(k, t, ports, tap, bus)
                     if k % stats_every == 0:
                         for name, dev in devices.items():
                             stats = dev.link_stats()
@@ -541,6 +555,16 @@ class Runner:
         applied = device.apply(sent) if device is not None else {}
         msg.update({f"applied_{key}": v for key, v in applied.items()})
         self._put(bus, "cmd", agent.robot, msg)
+
+    def _bus_rejections(self, k: int, t: float, ports: Mapping[str, AgentPort], tap: _Tap,
+                        bus: RunBus) -> None:
+        """Samples the agents' ports or the recorder refused (unknown publisher, a tick ahead
+        of the clock, not JSON): each is an event, none is data."""
+        for robot, port in ports.items():
+            for kind, detail in port.drain_rejections():
+                self._event(bus, robot, k, t, kind, detail)
+        for detail in tap.drain_rejections():
+            self._event(bus, "", k, t, "bus_rejected_by_recorder", detail)
 
     def _device_events(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus,
                        seq: int) -> int:

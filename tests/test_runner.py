@@ -130,3 +130,19 @@ def test_an_agent_that_does_not_command_what_its_device_needs_stops_before_anyth
     assert all(speeds == (0.0, 0.0) for log in spy_device.LOG.values() for speeds in log)
     summary = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert summary["status"] == "failed"
+
+
+def test_samples_the_bus_refused_are_events(follow_yaml, tmp_path, monkeypatch):
+    from hil import bus as hil_bus
+
+    calls = {"n": 0}
+
+    def one_forgery(self):
+        calls["n"] += 1
+        return [("bus_unknown_publisher", "aux/F signed by agent_L")] if calls["n"] == 3 else []
+
+    monkeypatch.setattr(hil_bus.AgentPort, "drain_rejections", one_forgery)
+    _run(follow_yaml(), tmp_path / "r")
+    with (tmp_path / "r" / "C1-P" / "events.csv").open() as fh:
+        rows = [r for r in csv.DictReader(fh) if r["kind"] == "bus_unknown_publisher"]
+    assert len(rows) == 1 and rows[0]["detail"] == "aux/F signed by agent_L"
