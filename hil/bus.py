@@ -98,13 +98,13 @@ def free_port() -> int:
 class RunAuth:
     """One run's secrets: Zenoh logins by role and the key its samples are signed with."""
 
-    logins: Mapping[str, tuple[str, str]]  # role (agent, recorder) → (user, password)
+    logins: Mapping[str, tuple[str, str]]  # role (agent, recorder, control) → (user, password)
     secret: bytes
 
     @classmethod
     def generate(cls) -> RunAuth:
         logins = {role: (f"hil-{role}-{secrets.token_hex(4)}", secrets.token_urlsafe(24))
-                  for role in ("agent", "recorder")}
+                  for role in ("agent", "recorder", "control")}
         return cls(logins=logins, secret=secrets.token_bytes(32))
 
     def signing_key(self, identity: str) -> bytes:
@@ -217,7 +217,8 @@ def zenoh_config(endpoints: BusEndpoints) -> zenoh.Config:
 
 
 def run_access_control(prefix: str, auth: RunAuth) -> dict[str, Any]:
-    """The router's ACL: default deny; agents put only aux, the recorder only subscribes."""
+    """The router's ACL: default deny; agents put only aux, the recorder only subscribes, the
+    control login (``hil stop``) puts only ``<prefix>/control/stop``."""
     p = prefix
     agent_user, recorder_user = auth.logins["agent"][0], auth.logins["recorder"][0]
     return {
@@ -230,13 +231,17 @@ def run_access_control(prefix: str, auth: RunAuth) -> dict[str, Any]:
              "flows": ["ingress"], "key_exprs": [f"{p}/state/*", f"{p}/aux/*"]},
             {"id": "recorder_sub", "permission": "allow", "messages": ["declare_subscriber"],
              "flows": ["ingress"], "key_exprs": [f"{p}/**"]},
+            {"id": "control_put", "permission": "allow", "messages": ["put"],
+             "flows": ["ingress"], "key_exprs": [f"{p}/control/stop"]},
             {"id": "deliver", "permission": "allow", "messages": ["put", "declare_subscriber"],
              "flows": ["egress"], "key_exprs": [f"{p}/**"]},
         ],
         "subjects": [{"id": "agents", "usernames": [agent_user]},
-                     {"id": "recorder", "usernames": [recorder_user]}],
+                     {"id": "recorder", "usernames": [recorder_user]},
+                     {"id": "control", "usernames": [auth.logins["control"][0]]}],
         "policies": [{"rules": ["agent_put", "agent_sub", "deliver"], "subjects": ["agents"]},
-                     {"rules": ["recorder_sub", "deliver"], "subjects": ["recorder"]}],
+                     {"rules": ["recorder_sub", "deliver"], "subjects": ["recorder"]},
+                     {"rules": ["control_put"], "subjects": ["control"]}],
     }
 
 
@@ -501,6 +506,21 @@ class RunBus:
                             extra_json5=dict(self.endpoints.extra_json5), mode="client",
                             auth=self.auth)
         return base.for_user("recorder")
+
+    def control_endpoints(self) -> BusEndpoints:
+        """Endpoints for ``hil stop``: a client with the control login (put the stop only)."""
+        return self.peer_endpoints().for_user("control")
+
+    def on_stop(self, callback: Callable[[dict[str, Any]], None]) -> None:
+        """Call ``callback(message)`` when a stop is put on ``<prefix>/control/stop``."""
+        def handler(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode(sample.payload.to_bytes())
+            except ValueError:
+                msg = {}
+            callback(msg)
+
+        self._stop_sub = self.session.declare_subscriber(self.key("control", "stop"), handler)
 
     def key(self, kind: str, robot: str | None = None) -> str:
         return f"{self.prefix}/{kind}" + (f"/{robot}" if robot else "")

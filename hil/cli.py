@@ -11,7 +11,8 @@ from drivers.errors import DeviceError
 from hil.errors import HilError
 
 #: Modules that add their own subcommands with ``register(subparsers)``.
-_PLUGINS = ("hil.cli_run", "hil.cli_epuck", "hil.cli_vision", "hil.cli_scara", "hil.docs")
+_PLUGINS = ("hil.cli_run", "hil.cli_stop", "hil.cli_epuck", "hil.cli_vision", "hil.cli_scara",
+            "hil.docs")
 
 
 _EPILOG = """\

@@ -30,6 +30,7 @@ import zenoh
 from drivers.base import Device
 from drivers.errors import DeviceError, SafetyStop
 from drivers.factory import open_device
+from hil import control_file
 from hil.bus import AgentPort, BusEndpoints, BusTimeoutError, RunBus, decode, zenoh_config
 from hil.clock import Clock, SimClock, WallClock
 from hil.errors import ConfigError, HilError
@@ -59,6 +60,8 @@ class RunOptions:
     endpoints: BusEndpoints | None = None
     #: Lockstep waits longer than this mean a peer is gone [s].
     lockstep_timeout_s: float = 10.0
+    #: Serve the run live on the Foxglove WebSocket protocol at ``HOST:PORT`` (None: not).
+    live: str | None = None
 
 
 @dataclass
@@ -155,9 +158,11 @@ class _Interrupt:
         self.flag = threading.Event()
         self.cause = ""
         self.in_loop = False
+        self.requested_unix_s: float | None = None  # when a remote stop was sent
 
-    def set(self, cause: str) -> None:
+    def set(self, cause: str, requested_unix_s: float | None = None) -> None:
         self.cause = cause
+        self.requested_unix_s = requested_unix_s
         self.flag.set()
 
     @contextmanager
@@ -344,12 +349,17 @@ class Runner:
         prefix = f"hil/{self.run_id}/{spec.label}"
         meta = {"experiment": exp.name, "case": spec.case, "controller": spec.controller,
                 "backend": opts.backend, "seed": self.seed, "period_s": exp.period_s}
-        recorder = RunRecorder(folder, spec, meta)
+        recorder = RunRecorder(folder, spec, meta, live=opts.live, experiment=exp)
         outcome = RunOutcome(spec, "completed", folder)
         devices: dict[str, Device] = {}  # filled as they open: a failure stops those open
         with ExitStack() as stack:
             stack.callback(recorder.close)
             bus = stack.enter_context(RunBus(prefix, opts.endpoints))
+            bus.on_stop(lambda msg: self.interrupt.set(str(msg.get("by", "hil stop")),
+                                                       msg.get("t_unix_s")))
+            for path in control_file.write(opts.out, self.run_id, prefix,
+                                           bus.control_endpoints()):
+                stack.callback(path.unlink, missing_ok=True)
             peer = bus.peer_endpoints()
             tap = _Tap(peer, prefix, bus.check)
             stack.callback(tap.close)
@@ -489,7 +499,10 @@ class Runner:
                     outcome.status = "interrupted"
                     cause = self.interrupt.cause or "the user"
                     self._stop_robots(devices, bus, f"interrupted by {cause}")
-                    self._event(bus, "", k, t, "interrupted", f"stopped by {cause}")
+                    sent = self.interrupt.requested_unix_s
+                    latency = {} if not isinstance(sent, float) else \
+                        {"latency_s": round(time.time() - sent, 4)}
+                    self._event(bus, "", k, t, "interrupted", f"stopped by {cause}", **latency)
                     return
                 if k == ticks:
                     break
