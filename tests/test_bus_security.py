@@ -108,7 +108,7 @@ def test_the_dictionary_does_not_stay_on_disk(bus):
     assert not Path(bus.endpoints.dictionary_file).exists()
     assert bus.endpoints.mode == "router" and bus.peer_endpoints().mode == "client"
     users = {u for u, _ in bus.auth.logins.values()}
-    assert len(users) == 2 and all(u.startswith("hil-") for u in users)
+    assert len(users) == 3 and all(u.startswith("hil-") for u in users)  # agent, recorder, control
     assert RunBus("hil/other", BusEndpoints(listen=[f"tcp/127.0.0.1:{free_port()}"])) \
         .auth.secret != bus.auth.secret
 
