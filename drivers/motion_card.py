@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 from drivers.base import Device
-from drivers.errors import DeviceTimeoutError, SafetyStop
+from drivers.errors import DeviceError, DeviceTimeoutError, SafetyStop
 
 
 @dataclass(frozen=True)
@@ -165,7 +165,9 @@ class ScaraArm(Device):
         except SafetyStop:
             raise
         except Exception as exc:  # a dead link or a drive that stopped answering
-            self._trip(f"motion card exchange failed: {exc}")
+            alarms = self.card.alarms()          # the cause, when the card knows it (bus-off)
+            why = exc.message if isinstance(exc, DeviceError) else str(exc)
+            self._trip("; ".join(alarms) if alarms else f"motion card exchange failed: {why}")
         self._check()
         return {f"tau{j}_nm": self.applied_nm[a] for a, j in enumerate(self.joints)}
 

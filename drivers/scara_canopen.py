@@ -293,6 +293,7 @@ class _Axis:
         self.units_per_rev = 4000.0  # position units per joint turn
         self.vel_to_units = 1.0      # position units/s per 0x606C unit (1.0: inc/s, exact)
         self.quick_stop_code = 6
+        self.gear = 1.0              # motor turns per joint turn (0x6091)
         self.fb: dict[int, int] = {c.STATUSWORD: 0, c.MODES_OF_OPERATION_DISPLAY: 0,
                                    c.POSITION_ACTUAL_VALUE: 0, c.VELOCITY_ACTUAL_VALUE: 0,
                                    c.DIGITAL_INPUTS: 0}
@@ -338,6 +339,7 @@ class Cia402Card(MotionCard):
         self._alarms: list[str] = []
         self._warnings: list[str] = []
         self._bus_problem = ""
+        self._bus_off = False
         self._monitoring = False
         self._hb_stop = threading.Event()
         self._hb_thread: threading.Thread | None = None
@@ -510,7 +512,7 @@ class Cia402Card(MotionCard):
             ax.vel_to_units = ax.units_per_rev / 60.0 / gear
         elif unit == "rad/s":
             ax.vel_to_units = ax.units_per_rev / (2 * math.pi)
-        self._gear = gear
+        ax.gear = gear
         rated = o.rated_torque_mnm[k] if o.rated_torque_mnm else \
             self._sdo_read(ax, c.MOTOR_RATED_TORQUE)
         if not 1 <= rated <= 10_000_000:
@@ -572,7 +574,7 @@ class Cia402Card(MotionCard):
             self._sdo_write(ax, c.SOFTWARE_POSITION_LIMIT, min(2**31 - 1, hi), sub=2, fmt="<i")
         if o.max_speed_rad_s is not None:
             w = o.max_speed_rad_s[k]
-            rpm = math.ceil(w * self._gear * 60 / (2 * math.pi))   # 0x6080 is motor rpm
+            rpm = math.ceil(w * ax.gear * 60 / (2 * math.pi))   # 0x6080 is motor rpm
             self._sdo_write(ax, c.MAX_MOTOR_SPEED, rpm)
             self._sdo_write(ax, c.MAX_PROFILE_VELOCITY,
                             math.ceil(w * per_rad / ax.vel_to_units))
@@ -610,7 +612,7 @@ class Cia402Card(MotionCard):
         cob = 0x700 + self.opts.host_id
         while not self._hb_stop.wait(period):
             net = self.network
-            if net is None or self._bus_problem:
+            if net is None or self._bus_off:
                 return
             if self.timer_sync and self._loop_armed and \
                     time.monotonic() - self._last_exchange > stall:
@@ -663,7 +665,14 @@ class Cia402Card(MotionCard):
                 self._warnings.append(text)
 
     def _on_bus_problem(self, what: str) -> None:
+        """Bus-off: the host's controller is off the bus (sends nothing more; the drives stop on
+        losing its heartbeat). Error-passive: it still sends, but the bus is failing; both end
+        the run (alarms), only bus-off gives up commanding."""
         if self._bus_problem:
+            return
+        if "error-passive" in what:
+            self._bus_problem = (f"{what}: the bus is failing (too many errors); the run ends "
+                                 "while the host can still command a quick stop")
             return
         hb = self.opts.host_timeout_ms
         action = {c.ABORT_QUICK_STOP: "quick stop", c.ABORT_DISABLE_VOLTAGE: "disable voltage",
@@ -671,6 +680,7 @@ class Cia402Card(MotionCard):
         self._bus_problem = (f"{what}: the host cannot command the drives; they stop by "
                              f"themselves on losing the host heartbeat (0x1016 consumer "
                              f"{hb} ms, 0x6007 = {self.opts.abort_option} {action})")
+        self._bus_off = True
         self._hb_stop.set()              # a controller off the bus sends nothing
         net = self.network
         if net is not None:
@@ -746,7 +756,7 @@ class Cia402Card(MotionCard):
         net = self.network
         if net is None:
             raise DeviceOperationError(self.name, "CAN network is not open")
-        if self._bus_problem:
+        if self._bus_off:
             raise DeviceOperationError(self.name, self._bus_problem)
         self._last_exchange = time.monotonic()
         with self._cond:
@@ -770,7 +780,7 @@ class Cia402Card(MotionCard):
         with self._cond:
             while not all(ax.rx[0] > b[0] and ax.rx[1] > b[1]
                           for ax, b in zip(self.axes, before, strict=True)):
-                if self._bus_problem:
+                if self._bus_off:
                     raise DeviceOperationError(self.name, self._bus_problem)
                 left = deadline - time.monotonic()
                 if left <= 0:
@@ -961,7 +971,7 @@ class Cia402Card(MotionCard):
             if a < len(self.axes):
                 self.axes[a].torque_raw = 0
                 self.axes[a].controlword = State402.CW_QUICK_STOP
-        if self.network is None or self._bus_problem:
+        if self.network is None or self._bus_off:
             return False
         deadline = time.monotonic() + self.TIMEOUT_QUICK_STOP
         try:

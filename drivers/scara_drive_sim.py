@@ -114,8 +114,12 @@ class SimulatedDrive:
                               else self.increments_per_rev)
         self.gear = gear[0] / gear[1]
         peak = float(plant.params.tau_max_nm[axis])
-        rated, max_pm = torque_scaling(peak)
-        self.unit_nm = rated / 1e6
+        if self.gear == 1.0:
+            rated, max_pm = torque_scaling(peak)
+            self.unit_nm = rated / 1e6           # joint torque per 0x6071 unit
+        else:                                    # 0x6076 is the motor's: joint = motor × gear
+            rated, max_pm = torque_scaling(peak / self.gear)
+            self.unit_nm = rated / 1e6 * self.gear
         cpr = round(self.units_per_rev)
         d = c.cia402_object_dictionary(
             node_id, counts_per_rev=inc, rated_torque_mnm=rated, max_torque_permille=max_pm,

@@ -135,6 +135,9 @@ def test_error_passive_ends_the_run():
                                        data=bytes([0, 0x20, 0, 0, 0, 0, 0, 0])))
         stop = _until_stop(dev)
         assert "CAN controller error-passive (tx" in stop.reason
+        events = dev.drain_events()
+        assert events[0].detail.startswith("torque off on every axis: CAN controller")
+        assert {dev.rack.drive(n).state for n in (1, 2)} == {"QUICK STOP ACTIVE"}
     finally:
         dev.close()
         if bus is not None:
