@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 from urllib.parse import parse_qs, urlsplit
 
+from drivers.errors import DeviceOperationError
+
 
 @dataclass(frozen=True)
 class DeviceURL:
@@ -108,6 +110,16 @@ class Device(ABC):
     @abstractmethod
     def apply(self, command: Mapping[str, float]) -> dict[str, float]:
         """Send a command given as named quantities; return what was actually applied."""
+
+    def fault_kinds(self) -> tuple[str, ...]:
+        """The faults ``inject_fault`` can make happen here (a fake's; a real device: none)."""
+        return ()
+
+    def inject_fault(self, kind: str) -> None:
+        """Make ``kind`` happen (experiment ``faults:``); :raises DeviceOperationError: when this
+        device cannot (see ``fault_kinds``)."""
+        raise DeviceOperationError(self.name, f"cannot inject '{kind}' (it takes: "
+                                   f"{', '.join(self.fault_kinds()) or 'none'})")
 
     def required_command_keys(self) -> tuple[str, ...]:
         """The keys every command must carry; the runner checks agents against them."""

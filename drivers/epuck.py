@@ -828,6 +828,19 @@ class EPuckRobot(DiffDriveRobot):
             info["proximity"] = self._ascii_query("N")
         return info
 
+    #: injected fault (hil/faults.py) → the fake's own fault (drivers/epuck_fake.py)
+    _FAKE_FAULTS = {"link_drop": "close", "dropped_bytes": "drop", "garbage": "garbage",
+                    "stall": "stall"}
+
+    def fault_kinds(self) -> tuple[str, ...]:
+        return tuple(self._FAKE_FAULTS) if self.fake is not None else ()
+
+    def inject_fault(self, kind: str) -> None:
+        if self.fake is None or kind not in self._FAKE_FAULTS:
+            super().inject_fault(kind)
+            return
+        self.fake.inject(self._FAKE_FAULTS[kind])
+
     def link_stats(self) -> dict[str, float]:
         """exchanges, timeouts, desyncs, resyncs, reconnects, clamps, bytes, mean/p99 ms."""
         out = {k: float(v) for k, v in self._stats.items()}

@@ -92,7 +92,7 @@ def test_imports_run_one_way():
                 bad.append(f"{mod} -> {dep}")
             if top == "sim_backends" and not dep.startswith("sim_backends"):
                 bad.append(f"{mod} -> {dep}")
-            if mod.startswith("hil.control") and not dep.startswith("hil.control"):
+            if mod.startswith("hil.control.") and not dep.startswith("hil.control."):
                 bad.append(f"{mod} -> {dep}")
     assert bad == []
 
