@@ -76,7 +76,10 @@ def segment(kind: str, wall_s: float) -> np.ndarray:
     """SYNC periods [ms] of one segment: 'timer', 'exchange' (the arm's SYNC) or 'plain'."""
     plant = ScaraPlant(q1_rad=0.1, q2_rad=-0.1)
     sync = "exchange" if kind == "exchange" else "timer"
-    dev = open_device(f"scara+fake://?nodes=1,2&sync={sync}&sync_period_s={PERIOD_S}",
+    # tpdo_timeout_s=2: under load the interpreter can starve the receive thread for 0.2-0.5 s
+    # (measured here); the benchmark measures SYNC timing, not that limit
+    dev = open_device(f"scara+fake://?nodes=1,2&sync={sync}&sync_period_s={PERIOD_S}"
+                      "&tpdo_timeout_s=2&heartbeat_timeout_s=3&host_timeout_ms=3000",
                       name="arm", plant=plant, clock=WallClock())
     plain_bus = task = None
     try:

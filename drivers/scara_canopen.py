@@ -22,7 +22,7 @@ Query keys (per-joint values as ``a,b`` or one value for both; unknown keys are 
   host_id            the host's node id for its heartbeat (default 127)
   host_heartbeat_ms  host heartbeat period (default 100)
   host_timeout_ms    consumer time written to each drive's 0x1016 for the host (default 500;
-                     1000 for the fake): a drive that hears no host heartbeat this long reacts
+                     2000 for the fake): a drive that hears no host heartbeat this long reacts
                      by 0x6007
   abort_option       0x6007 abort-connection option code written (default 3 = quick stop)
   tpdo_timeout_s     wait for the TPDOs answering a SYNC (default 0.5)
@@ -153,7 +153,8 @@ class Cia402Options:
 
     @classmethod
     def from_url(cls, url: DeviceURL, *, fake: bool) -> Cia402Options:
-        o = cls(heartbeat_timeout_s=1.0 if fake else 0.5, host_timeout_ms=1000 if fake else 500)
+        # the fake's wider defaults: its threads share a loaded CI machine with a lockstep loop
+        o = cls(heartbeat_timeout_s=1.0 if fake else 0.5, host_timeout_ms=2000 if fake else 500)
         known = {f.name for f in fields(cls)} - {"bus_kwargs"}
         for key, raw in url.query.items():
             try:

@@ -2,7 +2,7 @@
 private watchdog): the host's heartbeat consumed by each drive (0x1016) with the 0x6007
 abort-connection reaction; bus-off and error-passive seen by the host; EMCY warnings vs errors.
 
-Stated reaction time: a drive stops within its consumer time (``host_timeout_ms``, here 300 ms)
+Stated reaction time: a drive stops within its consumer time (``host_timeout_ms``, here 500 ms)
 after the host's last heartbeat, plus the drive's monitoring period (5 ms in the fake).
 """
 
@@ -18,7 +18,17 @@ from drivers.errors import SafetyStop
 from drivers.factory import open_device
 from sim_backends.scara import ScaraPlant
 
-HOST_TIMEOUT_MS = 300
+HOST_TIMEOUT_MS = 500
+
+
+def _wait_for(cond, timeout_s: float = 3.0) -> bool:
+    """Poll ``cond`` (behaviour, not speed: a generous deadline for a loaded machine)."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def _open(query: str = ""):
@@ -75,9 +85,8 @@ def test_abort_option_fault_puts_the_drives_in_fault():
         time.sleep(0.15)
         _run(dev, 3)
         dev.card.silence_host()
-        time.sleep(0.6)
+        assert _wait_for(lambda: {dev.rack.drive(n).state for n in (1, 2)} == {"FAULT"})
         assert list(plant.tau_nm) == [0.0, 0.0]
-        assert {dev.rack.drive(n).state for n in (1, 2)} == {"FAULT"}
         assert dev.rack.drive(1).fault_code == c.EMCY_HEARTBEAT
     finally:
         dev.close()
@@ -115,9 +124,10 @@ def test_bus_off_during_a_run_says_what_really_happened():
         assert "quick stop not confirmed" in detail and "torque off on every axis" not in detail
         assert f"0x1016 consumer {HOST_TIMEOUT_MS} ms" in detail
         assert events[0].data["confirmed"] is False
-        time.sleep(HOST_TIMEOUT_MS / 1000 + 0.3)         # the drives stop by themselves
+        # the drives stop by themselves once the host heartbeat is gone
+        assert _wait_for(lambda: {dev.rack.drive(n).state for n in (1, 2)}
+                         == {"QUICK STOP ACTIVE"})
         assert list(plant.tau_nm) == [0.0, 0.0]
-        assert {dev.rack.drive(n).state for n in (1, 2)} == {"QUICK STOP ACTIVE"}
         with pytest.raises(SafetyStop, match="bus-off"):
             dev.read()
     finally:

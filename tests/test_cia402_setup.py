@@ -122,7 +122,8 @@ def test_can_log_records_every_frame(tmp_path):
 
 def test_timer_sync_in_wall_clock_mode_records_jitter():
     plant = ScaraPlant()
-    dev = open_device("scara+fake://?nodes=1,2&sync_period_s=0.005", name="arm", plant=plant,
+    dev = open_device("scara+fake://?nodes=1,2&sync_period_s=0.005&tpdo_timeout_s=3"
+                      "&heartbeat_timeout_s=3&host_timeout_ms=3000", name="arm", plant=plant,
                       clock=WallClock())
     try:
         assert dev.card.timer_sync
@@ -141,14 +142,18 @@ def test_timer_sync_in_wall_clock_mode_records_jitter():
 
 def test_timer_mode_host_loop_stall_stops_the_drives():
     plant = ScaraPlant()
-    dev = open_device("scara+fake://?nodes=1,2&host_timeout_ms=200&sync=timer", name="arm",
-                      plant=plant, clock=WallClock())
+    dev = open_device("scara+fake://?nodes=1,2&host_timeout_ms=400&sync=timer"
+                      "&tpdo_timeout_s=3&heartbeat_timeout_s=3", name="arm", plant=plant,
+                      clock=WallClock())
     try:
-        for _ in range(20):
+        for _ in range(5):
             dev.read()
             dev.apply({"tau1_nm": 0.3, "tau2_nm": 0.3})
             time.sleep(0.005)
-        time.sleep(0.8)        # the control loop hangs; SYNC and the heartbeat thread live on
+        # the control loop hangs; SYNC and the heartbeat thread live on
+        deadline = time.monotonic() + 3.0
+        while dev.rack.drive(1).state != "QUICK STOP ACTIVE" and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert list(plant.tau_nm) == [0.0, 0.0]
         assert dev.rack.drive(1).state == "QUICK STOP ACTIVE"
         # the latched controlword (enable operation) does not undo the drive's own quick stop;

@@ -71,9 +71,9 @@ def test_startup_transcript(arm):
     i = _index(frames, (0x581, "43 00 10 00 92 01 02 00"), i)
     i = _index(frames, (0x581, "43 8f 60 01 a0 0f 00 00"), i)        # 4000 increments
     i = _index(frames, (0x601, "2b 17 10 00 64 00 00 00"), i)
-    # the drive consumes the host's heartbeat (node 127, 1000 ms for the fake) and quick-stops
+    # the drive consumes the host's heartbeat (node 127, 2000 ms for the fake) and quick-stops
     # on its loss (0x6007 = 3)
-    i = _index(frames, (0x601, "23 16 10 01 e8 03 7f 00"), i)
+    i = _index(frames, (0x601, "23 16 10 01 d0 07 7f 00"), i)
     i = _index(frames, (0x601, "2b 07 60 00 03 00 00 00"), i)
     # RPDO1 = controlword, target torque, target position; every SYNC
     i = _index(frames, (0x601, "23 00 14 01 01 02 00 80"), i)        # disable while mapping
