@@ -435,10 +435,15 @@ class Inbox:
                 self.schedules[src].push(msg)
             held.clear()
 
-    def wait_tick(self, tick: int, timeout_s: float | None) -> list[str]:
-        """Block until every source has *received* ``tick`` (lockstep); return the late ones."""
+    def wait_tick(self, tick: int, timeout_s: float | None,
+                  ignore: Iterable[str] = ()) -> list[str]:
+        """Block until every source (but ``ignore``: agents known dead) has *received* ``tick``
+        (lockstep); return the late ones."""
+        skip = set(ignore)
+
         def missing() -> list[str]:
-            return [s for s, sch in self.schedules.items() if sch.last_tick < tick]
+            return [s for s, sch in self.schedules.items()
+                    if sch.last_tick < tick and s not in skip]
 
         with self._cond:
             self._open_window(tick)

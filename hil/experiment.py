@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from decimal import Decimal
 from pathlib import Path
 from typing import Any
@@ -19,6 +19,7 @@ from pydantic import ValidationInfo, create_model, field_validator
 
 from hil.config import Node, load_file
 from hil.errors import ConfigError
+from hil.faults import FaultSection
 from hil.pose_sources import PoseSpec, read_pose_source
 from hil.safety import SafetySection
 from hil.schema import Field, Section, parse
@@ -78,6 +79,8 @@ class Header(Section):
     bus: BusSection = Field(default_factory=BusSection, description="the Zenoh bus's links")
     safety: SafetySection = Field(default_factory=SafetySection, description=(
         "limits enforced between every agent and its device (a lab file may tighten them)"))
+    faults: list[FaultSection] = Field(default_factory=list, description=(
+        "faults injected into the fakes, the pose source, the agents and the bus (CI)"))
 
     @field_validator("experiment")
     @classmethod
@@ -125,6 +128,7 @@ class Experiment:
     sim_device: dict[str, str]
     description: str = ""
     safety: SafetySection = SafetySection()
+    faults: list[FaultSection] = field(default_factory=list)
 
     # the generic values every part of the runner reads
     @property
@@ -207,6 +211,15 @@ def _links(doc: Node, header: Header, robots: Mapping[str, RobotSpec]) -> tuple[
     return links, default
 
 
+def _faults(doc: Node, faults: list[FaultSection], robots: Mapping[str, RobotSpec]) -> list[
+        FaultSection]:
+    for i, f in enumerate(faults):
+        if f.robot is not None and f.robot not in robots:
+            raise doc.place(ConfigError(f"'{f.robot}' is not a robot of the file "
+                                        f"({', '.join(robots)})", field=f"faults[{i}].robot"))
+    return faults
+
+
 def load_experiment(path: str | Path) -> Experiment:
     """Read and validate an experiment file; every error is one line naming file:line:field."""
     p = Path(path)
@@ -238,4 +251,5 @@ def load_experiment(path: str | Path) -> Experiment:
         raise doc.place(exc) from None
     return Experiment(name=header.experiment, study=study, path=p, doc=doc, setup=setup,
                       pose=pose, sim_device=sim_device, safety=header.safety,
+                      faults=_faults(doc, header.faults, robots),
                       description=header.description)

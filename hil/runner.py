@@ -35,6 +35,7 @@ from hil.bus import AgentPort, BusEndpoints, BusTimeoutError, RunBus, decode, ze
 from hil.clock import Clock, SimClock, WallClock
 from hil.errors import ConfigError, HilError
 from hil.experiment import Experiment
+from hil.faults import DEVICE_FAULTS, FaultPlan, FaultSection
 from hil.lab import Lab, load_lab
 from hil.pose_sources import PoseContext, PoseSpec, checked, lab_pose_source
 from hil.recorder import RunRecorder, read_run
@@ -220,6 +221,8 @@ class Runner:
             except ConfigError as exc:
                 raise self.lab.doc.place(exc) from None
         self.safety = SafetyLayer(self.limits)
+        self.faults = FaultPlan(list(exp.faults))
+        self._dead: set[str] = set()
         self.run_id = f"{exp.name}-{uuid.uuid4().hex[:8]}"
         self.on_tick: Callable[[RunSpec, int], None] | None = None
         self._sent: dict[tuple[str, int], int] = {}
@@ -338,6 +341,8 @@ class Runner:
         self._sent = {}
         self._tick, self._t, self._stop_recorded = -1, 0.0, False
         self.safety = SafetyLayer(self.limits)  # fresh per run: its counts are the run's
+        self.faults = FaultPlan(list(exp.faults))
+        self._dead = set()
         folder = opts.out / spec.label
         wall0 = time.perf_counter()
         sim = opts.backend == "sim"
@@ -368,6 +373,7 @@ class Runner:
             # devices last in, first out: they are stopped and closed before the bus goes
             self._open_devices(stack, devices, clock, world)
             check_commands(agents, devices)
+            check_faults(self.exp.faults, devices)
             pose = self.pose.kind.build(self.pose.config,
                                         self._pose_context(self.pose, world, devices))
             pose.open()
@@ -464,7 +470,8 @@ class Runner:
             for k in range(ticks + 1):
                 t = clock.now() if not lockstep else k * dt
                 self._tick, self._t = k, t
-                reading = pose.read(t)
+                self._faults_at(k, t, devices, bus)
+                reading = self.faults.reading(t, pose.read(t))
                 for name in exp.robots:
                     r = reading.get(name)
                     if r is None:
@@ -527,8 +534,10 @@ class Runner:
                                       f"{', '.join(late)}")
             if late:
                 self._event(bus, agent.robot, k, t, "late_state", ", ".join(late))
-            states = port.states.delivered(t)
+            states = self.faults.delivered(t, agent.robot, port.states.delivered(t))
             received[agent.robot] = states
+            if agent.robot in self._dead:
+                continue
             pre = agent.pre(t, states)
             if pre is not None:
                 port.publish_aux({"robot": agent.robot, "tick": k, "t_s": t, **pre})
@@ -536,8 +545,14 @@ class Runner:
         for agent in agents:  # phase 2: commands
             port = ports[agent.robot]
             aux: dict[str, dict[str, Any]] = {}
+            if agent.robot in self._dead:  # a killed agent commands nothing: its robot stops
+                device = devices.get(agent.robot)
+                zeros = dict.fromkeys(device.required_command_keys() if device else (), 0.0)
+                self._command(agent, k, t, {**zeros, "agent_dead": 1.0}, device, bus,
+                              states_now)
+                continue
             if agent.aux_inputs:
-                late = port.aux.wait_tick(k, wait_s)
+                late = port.aux.wait_tick(k, wait_s, ignore=self._dead)
                 if late and lockstep:
                     raise BusTimeoutError(f"bus: {agent.robot} did not receive aux of tick {k} "
                                           f"from {', '.join(late)}")
@@ -568,6 +583,23 @@ class Runner:
         applied = device.apply(sent) if device is not None else {}
         msg.update({f"applied_{key}": v for key, v in applied.items()})
         self._put(bus, "cmd", agent.robot, msg)
+
+    def _faults_at(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus) -> None:
+        """Start and end the experiment's injected faults due at ``t``; each is an event."""
+        start, end = self.faults.transitions(t)
+        for f in start:
+            self._event(bus, f.robot or "", k, t, "fault_start", f"{f.kind} injected",
+                        fault=f.kind)
+            if f.kind in DEVICE_FAULTS and f.robot is not None:
+                devices[f.robot].inject_fault(f.kind)
+            elif f.kind == "killed_agent" and f.robot is not None:
+                self._dead.add(f.robot)
+            elif f.kind == "foreign_state" and f.robot is not None:
+                forge_samples(bus, f.robot, k, t)
+        for f in end:
+            self._event(bus, f.robot or "", k, t, "fault_end", f"{f.kind} ended", fault=f.kind)
+            if f.kind == "killed_agent":
+                self._dead.discard(f.robot or "")
 
     def _bus_rejections(self, k: int, t: float, ports: Mapping[str, AgentPort], tap: _Tap,
                         bus: RunBus) -> None:
@@ -675,6 +707,32 @@ def prepare_folder(out: Path, overwrite: bool) -> Path:
     except OSError as exc:
         raise HilError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
     return out
+
+
+def check_faults(faults: list[FaultSection], devices: Mapping[str, Device]) -> None:
+    """Every device fault of the experiment is one its robot's device can take (its fake)."""
+    for f in faults:
+        if f.kind in DEVICE_FAULTS and f.robot is not None:
+            dev = devices[f.robot]
+            if f.kind not in dev.fault_kinds():
+                raise _SetupError(f"robot {f.robot}: its device '{dev.kind}' cannot take an "
+                                  f"injected {f.kind} (it takes: "
+                                  f"{', '.join(dev.fault_kinds()) or 'none: a real device'})")
+
+
+def forge_samples(bus: RunBus, robot: str, k: int, t: float) -> None:
+    """The ``foreign_state`` fault: a session with an agent's login but not ``robot``'s
+    signature puts a state (the router's ACL refuses it) and an aux sample (the ports drop it,
+    as an event) for ``robot``, with a tick far ahead."""
+    impostor = "agent_impostor" if robot != "impostor" else "agent_other"
+    endpoints = bus.peer_endpoints().for_user(impostor)
+    with zenoh.open(zenoh_config(endpoints)) as session:
+        for kind in ("state", "aux"):
+            key = bus.key(kind, robot)
+            payload = json.dumps({"robot": robot, "tick": k + 10 ** 6, "t_s": t,
+                                  "x_m": 1e3}).encode()
+            session.put(key, payload, attachment=endpoints.sign(key, payload))
+        time.sleep(0.02)
 
 
 class _SetupError(HilError):
