@@ -21,12 +21,14 @@ import can
 import numpy as np
 
 from benchmarks.report import emit
+from drivers.errors import SafetyStop
 from drivers.factory import open_device
 from drivers.scara_canopen import CanopenScara
 from hil.clock import WallClock
 from sim_backends.scara import ScaraPlant
 
 PERIOD_S = 0.005
+STOPS = {"timer": 0, "exchange": 0, "plain": 0}
 _ids = itertools.count()
 
 
@@ -92,7 +94,11 @@ def segment(kind: str, wall_s: float) -> np.ndarray:
         else:
             assert isinstance(dev, CanopenScara)
             sniffer = _Sniffer(dev.card.bus_kwargs["channel"])
-        _control_loop(dev, plant, wall_s)
+        try:
+            _control_loop(dev, plant, wall_s)
+        except SafetyStop as stop:          # a stall beyond the wide timeouts: say so, go on
+            print(f"segment {kind}: {stop}")
+            STOPS[kind] += 1
         periods = sniffer.stop()
     finally:
         if task is not None:
@@ -131,9 +137,10 @@ def main() -> None:
         p99 = float(np.percentile(p, 99))
         rows.append([labels[kind], len(p), float(np.percentile(p, 50)), p99,
                      float(np.percentile(p, 99.9)), float(p.max()),
-                     float(np.mean(np.abs(p - PERIOD_S * 1e3) > 1.0)) * 100, p99 / ref_p99])
+                     float(np.mean(np.abs(p - PERIOD_S * 1e3) > 1.0)) * 100, p99 / ref_p99,
+                     STOPS[kind]])
     emit("bench_sync", ["SYNC source", "periods", "p50_ms", "p99_ms", "p99.9_ms", "max_ms",
-                        "pct_off_by_1ms", "p99_vs_plain"], rows,
+                        "pct_off_by_1ms", "p99_vs_plain", "stopped_segments"], rows,
          {"period_ms": PERIOD_S * 1e3, "wall_s": args.wall_s, "rounds": args.rounds,
           "load_threads": args.load,
           "note": "periods between SYNC frames seen by a sniffer on the same virtual channel, "

@@ -15,7 +15,8 @@ Query keys (per-joint values as ``a,b`` or one value for both; unknown keys are 
                      is kept as a shorthand
   sync               ``exchange`` (one SYNC per exchange: lockstep, deterministic) or ``timer``
                      (SYNC from canopen's network.sync.start every sync_period_s, jitter recorded);
-                     default: timer unless the run's clock is lockstep or the device is the fake
+                     default: exchange when the run's clock is lockstep (or, without a clock, for
+                     the fake), else timer
   sync_period_s      timer SYNC period (default 0.005)
   heartbeat_ms       producer time written to each drive's 0x1017 (default 100)
   heartbeat_timeout_s  a drive silent this long stops the arm (default 0.5; 1.0 for the fake)
@@ -92,12 +93,6 @@ CAN_ERR_CRTL_RX_PASSIVE, CAN_ERR_CRTL_TX_PASSIVE = 0x10, 0x20
 
 class DeviceStringError(DeviceOpenError, ValueError):
     """A bad device string (also a ValueError, as the factory's callers expect)."""
-
-
-def __getattr__(name: str) -> Any:  # old names, kept for importers of this module
-    if name == "cia402_object_dictionary":
-        return c.cia402_object_dictionary
-    raise AttributeError(name)
 
 
 # options ------------------------------------------------------------------------------------------
@@ -1150,10 +1145,6 @@ class CanopenScara(ScaraArm):
         super().__init__(name, card)
         self.card: Cia402Card = card
         self.rack = rack  # the simulated drives (scara+fake), for tests: silence a node …
-
-    @classmethod
-    def build(cls, url: DeviceURL, *, name: str, **context: Any) -> CanopenScara:
-        return cls.from_url(url, name=name, **context)
 
     @classmethod
     def from_url(cls, url: DeviceURL, *, name: str, **context: Any) -> CanopenScara:
