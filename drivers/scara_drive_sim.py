@@ -9,7 +9,8 @@ driver; ``DriveBehaviour`` switches on behaviours the standard allows and real d
   0x6007 (CiA 402: 1 fault, 2 disable voltage, 3 quick stop), as for NMT stop / reset while
   OPERATION ENABLED. There is no other watchdog (a standard drive has none).
 * SDO server on its object dictionary; RPDOs of transmission type 0-240 latched at the next SYNC,
-  254/255 applied on receipt (CiA 301 7.2.2.2); TPDOs of type 1-240 sent every n-th SYNC.
+  254/255 applied on receipt (CiA 301 7.2.2.2); TPDOs of type 1-240 sent every n-th SYNC
+  (event-driven TPDOs, 254/255, are not produced).
 * The CiA 402 state machine (CiA 402 fig. "state machine", transitions 0-16) from the
   controlword, with the quick stop option code 0x605A: codes 0-4 end in SWITCH ON DISABLED
   (transition 12 by itself), 5-8 stay in QUICK STOP ACTIVE (transition 16 allowed).

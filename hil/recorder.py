@@ -2,7 +2,9 @@
 
 ``states.csv``, ``commands.csv``, ``events.csv``: one row per robot per tick, columns ``t`` [s],
 ``robot``, ``tick``, then the quantities with their units in the names. ``recording.mcap``: every
-message that crossed the bus on its own topic, JSON with a JSON schema (Foxglove opens it).
+message that crossed the bus on its own topic, JSON with a JSON schema, and beside them the
+scene in Foxglove's standard schemas (``hil.foxglove_channels``: poses, frame transforms,
+arena, camera frames and detections, events as logs), which ``--live`` also serves.
 
 Every period ends the MCAP chunk and writes it, with a provisional data-end and footer, in one
 ``pwrite``; the next period writes over that footer. So a file cut by SIGKILL is still a
@@ -24,6 +26,7 @@ from mcap.data_stream import RecordBuilder
 from mcap.records import DataEnd, Footer
 from mcap.writer import CompressionType, Writer
 
+from hil.foxglove_channels import RunChannels, live_server, scene_for
 from hil.studies.base import RunData, RunSpec
 
 TABLES = ("states", "commands", "events")
@@ -127,7 +130,10 @@ def _schema(kind: str) -> bytes:
 class RunRecorder:
     """Writes one run's folder. ``record(kind, msg)`` for every message the bus carried."""
 
-    def __init__(self, folder: Path, spec: RunSpec, meta: Mapping[str, Any]) -> None:
+    def __init__(self, folder: Path, spec: RunSpec, meta: Mapping[str, Any], *,
+                 live: str | None = None, experiment: Any = None) -> None:
+        """``live``: ``HOST:PORT`` to serve the run on (Foxglove WebSocket); ``experiment``:
+        where the scene's arena and formation come from."""
         self.folder = folder
         self.spec = spec
         folder.mkdir(parents=True, exist_ok=True)
@@ -142,6 +148,14 @@ class RunRecorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._closed = False
+        self._fox = RunChannels(self._mcap, scene_for(experiment) if experiment else None,
+                                live_server(live) if live else None,
+                                period_s=float(meta.get("period_s", 0.1)))
+        self._camera: Any = None
+
+    def watch_camera(self, source: Any) -> None:
+        """Record ``source.camera_view()`` (a camera pose source's last frame) every period."""
+        self._camera = source if callable(getattr(source, "camera_view", None)) else None
 
     def _channel(self, topic: str, kind: str) -> int:
         ch = self._channels.get(topic)
@@ -161,8 +175,15 @@ class RunRecorder:
         topic = f"/{kind}/{robot}" if robot and kind != "event" else f"/{kind}"
         t_s = float(msg.get("t_s", 0.0))
         ns = int(round(max(t_s, 0.0) * 1e9))
+        data = json.dumps(msg, separators=(",", ":")).encode()
         self._mcap.add_message(self._channel(topic, kind), log_time=ns, publish_time=ns,
-                               data=json.dumps(msg, separators=(",", ":")).encode())
+                               data=data)
+        if self._fox.live is not None:
+            self._fox.json(topic, f"hil.{kind}", _schema(kind), data, ns)
+        if kind == "state":
+            self._fox.state(msg)
+        elif kind == "event":
+            self._fox.event(msg)
         table = {"state": "states", "cmd": "commands", "event": "events"}.get(kind)
         if table is None:
             return
@@ -174,6 +195,9 @@ class RunRecorder:
         """End the period: tables flushed, the MCAP chunk closed and committed."""
         for table in self.tables.values():
             table.flush()
+        if self._camera is not None:
+            self._fox.camera(self._camera.camera_view())
+        self._fox.period()
         self._mcap.flush()
         self._stream.commit()
 

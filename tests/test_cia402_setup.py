@@ -229,3 +229,31 @@ def test_move_to_standalone_fake_and_timeout():
         with pytest.raises(DeviceTimeoutError, match=r"arm: move_to: joints at .* not within "
                                                      r"1e-06 rad of the target after 0.05 s"):
             dev.move_to([1.0, 0.0], tol_rad=1e-6, timeout_s=0.05, clock=plant_time)
+
+
+def test_the_hardware_path_on_a_virtual_interface(capsys):
+    # scara+canopen:// (not the fake): the lab's code path, here against drives on a virtual
+    # channel; without a lockstep clock it runs SYNC from the timer
+    from drivers.scara_drive_sim import DriveRack
+    from hil.cli import main
+
+    plant = ScaraPlant(q1_rad=0.2)
+    rack = DriveRack("lab-arm-0", plant, [4, 5])
+    rack.start()
+    try:
+        assert main(["probe", "scara+canopen://virtual/lab-arm-0?nodes=4,5"]) == 0
+        assert "node 5: device type 0x00020192" in capsys.readouterr().out
+        dev = open_device("scara+canopen://virtual/lab-arm-0?nodes=4,5&tpdo_timeout_s=3"
+                          "&heartbeat_timeout_s=3", name="arm")
+        try:
+            assert dev.card.timer_sync
+            for _ in range(10):
+                st = dev.read()
+                dev.apply({"tau1_nm": 0.1, "tau2_nm": 0.0})
+                time.sleep(0.005)
+            assert st["q1_rad"] == pytest.approx(0.2, abs=2e-3)
+            assert plant.tau_nm[0] == pytest.approx(0.1, abs=1e-3)
+        finally:
+            dev.close()
+    finally:
+        rack.stop()

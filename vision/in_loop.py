@@ -5,6 +5,7 @@ a live capture (hardware). The experiment/lab glue that builds them is ``hil/pos
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -14,6 +15,21 @@ from vision.arena import Arena
 from vision.camera_model import CameraModel
 from vision.synthetic import SyntheticCamera
 from vision.tracker import Tracker, TrackOutput
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """The last frame the tracker saw, for the recording and the live view: the image, what was
+    detected on it, the intrinsics and (when known) the table → camera pose (OpenCV convention:
+    ``x_cam = R(rvec) x_table + tvec``)."""
+
+    t_s: float
+    image: np.ndarray
+    output: TrackOutput
+    model: CameraModel | None
+    rvec: np.ndarray | None = None
+    tvec: np.ndarray | None = None
+    arena: Arena | None = None
 
 
 def _readings(out: TrackOutput) -> dict[str, dict[str, float]]:
@@ -43,6 +59,14 @@ class SyntheticCameraPoseSource(PoseSource):
         self.last_image, self.last_output = image, out
         return _readings(out)
 
+    def camera_view(self) -> CameraView | None:
+        """The frame of the last ``read`` (None before the first)."""
+        if self.last_image is None or self.last_output is None:
+            return None
+        cam = self.camera
+        return CameraView(self.last_output.t_s, self.last_image, self.last_output, cam.model,
+                          cam.rvec, cam.tvec, self.arena)
+
 
 class CapturePoseSource(PoseSource):
     """A live camera: the newest frame, stamped on arrival, mapped to run time."""
@@ -51,6 +75,7 @@ class CapturePoseSource(PoseSource):
         self.source, self.tracker = source, tracker
         self._last_index = -1
         self._last: dict[str, dict[str, float]] = {}
+        self._view: CameraView | None = None
 
     def open(self) -> None:
         self.source.open()
@@ -65,8 +90,17 @@ class CapturePoseSource(PoseSource):
         # the frame's arrival (monotonic) expressed in run time
         t_frame = t_s - (time.monotonic() - frame.t_s)
         self._last_index = frame.index
-        self._last = _readings(self.tracker.process(frame.image, t_frame))
+        out = self.tracker.process(frame.image, t_frame)
+        table = self.tracker.table_frame
+        self._view = CameraView(t_frame, frame.image, out, self.tracker.camera,
+                                None if table is None else table.rvec,
+                                None if table is None else table.tvec, self.tracker.arena)
+        self._last = _readings(out)
         return self._last
+
+    def camera_view(self) -> CameraView | None:
+        """The newest processed frame (None before the first)."""
+        return self._view
 
 
 def auto_camera_pose(arena: Arena, model: CameraModel) -> tuple[list[float], list[float]]:
