@@ -32,9 +32,10 @@ class LiveClient:
                  subprotocols: tuple[str, ...] = SUBPROTOCOLS) -> None:
         self.sock = socket.create_connection((host, port), timeout=timeout_s)
         key = base64.b64encode(os.urandom(16)).decode()
+        offer = ", ".join(subprotocols)
         self.sock.sendall((f"GET / HTTP/1.1\r\nHost: {host}:{port}\r\nUpgrade: websocket\r\n"
                            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-                           f"Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: {', '.join(subprotocols)}"
+                           f"Sec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: {offer}"
                            "\r\n\r\n").encode())
         head = b""
         while b"\r\n\r\n" not in head:
