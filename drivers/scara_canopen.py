@@ -536,9 +536,16 @@ class Cia402Card(MotionCard):
             ax.quick_stop_code = self._sdo_try(ax, c.QUICK_STOP_OPTION_CODE, fmt="<h") or 0
             self._sdo_write(ax, c.PRODUCER_HEARTBEAT_TIME, o.heartbeat_ms, fmt="<H")
             if o.host_timeout_ms > 0:
-                self._sdo_write(ax, c.CONSUMER_HEARTBEAT_TIME,
-                                (o.host_id << 16) | min(0xFFFF, o.host_timeout_ms), sub=1)
-                self._sdo_write(ax, c.ABORT_CONNECTION_OPTION_CODE, o.abort_option, fmt="<h")
+                try:
+                    self._sdo_write(ax, c.CONSUMER_HEARTBEAT_TIME,
+                                    (o.host_id << 16) | min(0xFFFF, o.host_timeout_ms), sub=1)
+                    self._sdo_write(ax, c.ABORT_CONNECTION_OPTION_CODE, o.abort_option,
+                                    fmt="<h")
+                except DeviceOperationError as exc:
+                    raise self._refuse(ax, f"cannot set up drive-side protection (0x1016 host "
+                                           f"heartbeat consumer, 0x6007 abort connection): "
+                                           f"{exc.message.split(': ', 1)[-1]}; "
+                                           "host_timeout_ms=0 runs without it") from None
             self._write_limits(k, ax)
         except DeviceOperationError as exc:
             raise DeviceOpenError(self.name, exc.message) from None

@@ -84,6 +84,8 @@ class DriveBehaviour:
     homing_methods: tuple[int, ...] = ALL_HOMING_METHODS
     #: 0x605A default
     quick_stop_option_code: int = 6
+    #: the drive has a heartbeat consumer (0x1016) and abort-connection option (0x6007)
+    heartbeat_consumer: bool = True
     #: 0x6502: modes the drive supports (default CST and homing)
     supported_modes: tuple[int, ...] = (c.CST, c.HOMING)
     #: identity 0x1018 (vendor, product, revision, serial=node id)
@@ -143,7 +145,9 @@ class SimulatedDrive:
             else c.SI_INCREMENTS_PER_S
         for present, index in ((b.encoder_resolution, c.POSITION_ENCODER_RESOLUTION),
                                (b.gear_ratio, c.GEAR_RATIO),
-                               (b.declares_velocity_unit, c.SI_UNIT_VELOCITY)):
+                               (b.declares_velocity_unit, c.SI_UNIT_VELOCITY),
+                               (b.heartbeat_consumer, c.CONSUMER_HEARTBEAT_TIME),
+                               (b.heartbeat_consumer, c.ABORT_CONNECTION_OPTION_CODE)):
             if not present:
                 del d[index]
         self.node = canopen.LocalNode(node_id, d)
@@ -297,7 +301,8 @@ class SimulatedDrive:
         if self.state not in ("OPERATION ENABLED", "QUICK STOP ACTIVE", "SWITCHED ON"):
             return
         self.hold_cw = self.controlword
-        code = self.param(c.ABORT_CONNECTION_OPTION_CODE)
+        code = self.param(c.ABORT_CONNECTION_OPTION_CODE) \
+            if c.ABORT_CONNECTION_OPTION_CODE in self.node.object_dictionary else c.ABORT_FAULT
         self.events.append((time.monotonic(), f"abort connection ({why}, 0x6007 = {code})"))
         if code == c.ABORT_FAULT:
             self.fault(c.EMCY_HEARTBEAT, why.encode()[:5])
@@ -456,7 +461,9 @@ class SimulatedDrive:
     # heartbeat consumer (0x1016) ---------------------------------------------------------------
     def consumer_entries(self) -> list[tuple[int, float]]:
         """(producer node id, consumer time [s]) of every active 0x1016 entry."""
-        out = []
+        out: list[tuple[int, float]] = []
+        if c.CONSUMER_HEARTBEAT_TIME not in self.node.object_dictionary:
+            return out
         for sub in (1, 2):
             v = self.param(c.CONSUMER_HEARTBEAT_TIME, sub)
             nid, ms = (v >> 16) & 0x7F, v & 0xFFFF

@@ -57,6 +57,19 @@ def test_drives_are_configured_to_consume_the_host_heartbeat():
         dev.close()
 
 
+def test_a_drive_without_a_heartbeat_consumer_is_refused_unless_protection_is_off():
+    from drivers.scara_drive_sim import DriveBehaviour
+
+    b = DriveBehaviour(heartbeat_consumer=False)
+    with pytest.raises(Exception, match=r"arm: node 1: cannot set up drive-side protection "
+                                        r"\(0x1016 .*Object does not exist; host_timeout_ms=0"):
+        open_device("scara+fake://?nodes=1,2", name="arm", plant=ScaraPlant(), drive_behaviour=b)
+    with open_device("scara+fake://?nodes=1,2&host_timeout_ms=0", name="arm",
+                     plant=ScaraPlant(), drive_behaviour=b) as dev:
+        dev.apply({"tau1_nm": 0.0, "tau2_nm": 0.0})
+        assert "no drive-side protection" in dev.card.fallback_stop()
+
+
 def test_host_silent_for_1_s_drives_stop_within_the_heartbeat_consumer_time():
     dev, plant = _open()
     try:
