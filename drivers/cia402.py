@@ -110,7 +110,13 @@ EMCY_FOLLOWING_ERROR, EMCY_SYNC_LOST, EMCY_HEARTBEAT = 0x8611, 0x8100, 0x8130
 EMCY_ERROR_PASSIVE, EMCY_BUS_OFF_RECOVERED = 0x8120, 0x8140
 EMCY_TEXT = {0x8611: "following error", 0x8100: "SYNC lost", 0x8130: "heartbeat",
              0x8120: "CAN error passive", 0x8140: "recovered from bus-off",
-             0x4210: "excess temperature device", 0x4310: "excess temperature drive"}
+             0x4210: "excess temperature device", 0x4310: "excess temperature drive",
+             0x2310: "continuous over current", 0x3210: "DC link over-voltage",
+             0x3220: "DC link under-voltage"}
+#: error-code classes by the top nibble (CiA 301 table "emergency error codes")
+EMCY_CLASS = {0x1: "generic error", 0x2: "current", 0x3: "voltage", 0x4: "temperature",
+              0x5: "device hardware", 0x6: "device software", 0x7: "additional modules",
+              0x8: "monitoring", 0x9: "external error", 0xF: "additional functions"}
 
 
 @dataclass(frozen=True)
@@ -131,7 +137,7 @@ def classify_emcy(code: int, register: int, *, warn_codes: frozenset[int] = froz
     warnings even with bit 0 set (the drive's state still decides: a drive in FAULT stops the
     arm through its statusword).
     """
-    text = EMCY_TEXT.get(code, f"class 0x{code & 0xFF00:04X}")
+    text = EMCY_TEXT.get(code) or f"{EMCY_CLASS.get(code >> 12, 'unknown')} error code class"
     if code & 0xFF00 == 0:
         return EmcyClass("reset", "error reset")
     if code in warn_codes or not register & ER_GENERIC:

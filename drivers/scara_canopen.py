@@ -1202,6 +1202,27 @@ class CanopenScara(ScaraArm):
         """Log every CAN frame of this arm to ``path`` (.asc/.blf) until it is closed."""
         self.card.start_can_log(path)
 
+    #: injected faults (hil/faults.py) the simulated drives can make happen, on the waist's drive
+    FAKE_FAULTS: ClassVar[tuple[str, ...]] = ("emcy", "emcy_warning", "heartbeat_loss")
+
+    def fault_kinds(self) -> tuple[str, ...]:
+        return self.FAKE_FAULTS if self.rack is not None else ()
+
+    def inject_fault(self, kind: str) -> None:
+        """``emcy``: the waist drive faults with EMCY 0x2310 (overcurrent); ``emcy_warning``: it
+        warns with EMCY 0x4210 (temperature) and runs on; ``heartbeat_loss``: it stops its
+        heartbeat. :raises DeviceOperationError: not the fake, or another kind."""
+        if self.rack is None or kind not in self.FAKE_FAULTS:
+            super().inject_fault(kind)
+            return
+        drive = self.rack.drive(self.card.node_ids[0])
+        if kind == "emcy":
+            drive.fault(0x2310)
+        elif kind == "emcy_warning":
+            drive.warn(0x4210)
+        else:
+            self.rack.silence_heartbeat(self.card.node_ids[0])
+
     def probe(self, wait_s: float = 1.0) -> list[dict[str, Any]]:
         """Read identity, state and errors of each node without opening (enabling) the arm."""
         if self.rack is not None:

@@ -263,3 +263,34 @@ def test_drive_timestamps_far_from_host_time_do_not_trip_the_heartbeat_check():
         assert dev.card.axes[0].node.nmt.timestamp == 0.0   # what the bus said
     finally:
         dev.close()
+
+
+@pytest.mark.parametrize("kind, reason", [
+    ("emcy", r"node 1: EMCY 0x2310 \(continuous over current|drive fault: node 1 .*FAULT"),
+    ("heartbeat_loss", r"node 1: no heartbeat for"),
+])
+def test_injected_faults_stop_the_arm(kind, reason):
+    dev, plant = _open("&heartbeat_ms=50&heartbeat_timeout_s=0.3")
+    try:
+        assert set(dev.fault_kinds()) == {"emcy", "emcy_warning", "heartbeat_loss"}
+        _run(dev, 2)
+        dev.inject_fault(kind)
+        deadline = time.monotonic() + 5.0
+        with pytest.raises(SafetyStop, match=reason):
+            while time.monotonic() < deadline:
+                _run(dev, 1)
+                time.sleep(0.005)
+        assert list(plant.tau_nm) == [0.0, 0.0]
+    finally:
+        dev.close()
+
+
+def test_injected_emcy_warning_keeps_the_arm_running():
+    dev, _ = _open()
+    try:
+        dev.inject_fault("emcy_warning")
+        assert _wait_for(lambda: (_run(dev, 1), any(
+            e.kind == "drive_warning" for e in dev.drain_events()))[1])
+        _run(dev, 3)
+    finally:
+        dev.close()
