@@ -2,8 +2,9 @@
 # Applied to a Formation of Mobile Manipulators", ICINCO 2017 (seed 004, papers.md §P5).
 # 4 virtual leaders on the corners of a square inscribed in a circle of radius 3 m ride on the
 # reference; 8 mobile manipulators (Pioneer 3-DX + 3-DOF arm) contain themselves in the hull.
-# Runs: circle-sigm (the paper's smooth law) and circle-sgn (Cao et al.'s sign law, the
-# chattering baseline), from the same random starts.
+# Runs: circle-sigm (the paper's smooth law), circle-sgn (Cao et al.'s sign law, the
+# chattering baseline) and circle-no_switch (the negative control: no switching term), from
+# the same random starts.
 
 experiment: p5_containment
 study: p5_containment
@@ -86,9 +87,13 @@ reference:
 #   u_i = −Σ a_ij[(r_i − r_j) + α(v_i − v_j)] − β f(Σ a_ij[γ(r_i − r_j) + (v_i − v_j)])
 # f = sigm(x) = x/(|x| + ε) (the paper) or sgn (Cao et al.). The paper gives no α, β, γ, ε:
 # ours (α = 1 s, β = 0.2 m/s² > the leaders' 0.026 m/s² acceleration, γ = 1 1/s, ε = 0.05).
+# no_switch is the NEGATIVE CONTROL: the same law with the switching term removed (f = 0; β
+# and ε unused). The switching term is what lets the followers keep up with accelerating
+# leaders: without it the errors must leave the small ball (checked), and do (0.198 m).
 controllers:
   sigm: {alpha_s: 1.0, beta_m_s2: 0.2, gamma_1_s: 1.0, eps: 0.05, switch: sigm}
   sgn:  {alpha_s: 1.0, beta_m_s2: 0.2, gamma_1_s: 1.0, eps: 0.05, switch: sgn}
+  no_switch: {alpha_s: 1.0, beta_m_s2: 0.2, gamma_1_s: 1.0, eps: 0.05, switch: none}
 
 # Arm geometry (§5) [m]: a (platform centre to arm base), l1 (base height), l2, l3.
 arm: {a_m: 0.2, l1_m: 0.383, l2_m: 0.233, l3_m: 0.203}
@@ -133,13 +138,27 @@ start:
 # Metrics: desired effector r_f* = −L_ff⁻¹ L_fl r_l (the containment goal; equals reference +
 # Table 1 offset). "last part" = the last last_fraction of the run. Reach time: after it every
 # follower stays within reach_tol_m. Chattering: total variation of the applied u and ω per
-# follower per second over the last part. Checks: reach ≤ reach_time_s and 100 % inside the
-# hull over the last part; max error < error_tol_m; centroid error < centroid_tol_m;
-# TV(sigm) < smooth_ratio × TV(sgn); |u| ≤ 1.2 m/s and |ω| ≤ 5.24 rad/s.
+# follower per second over the last part. Checks (each its own): reach ≤ reach_time_s; inside
+# the hull (point-in-convex-hull of every effector against the leaders' square at every tick of
+# the last part: not implied by the error check, tests/test_study_p5); max error < error_tol_m;
+# centroid error < centroid_tol_m; TV(sigm) < smooth_ratio × TV(sgn); the controller's REQUESTS
+# before any clamp (J# v_ref and eq. 15; agents.py records them) |u| ≤ 1.2 m/s, |ω| ≤ 5.24 rad/s
+# over the last part. CHOICE: over the whole run the requests are NOT within the limits (from
+# the random starts up to 4.2 m/s and 5.9 rad/s, beyond a limit for ~7 s: our clamps and the
+# device's did the work); the check's detail prints both.
+# THE CENTROID BIAS (1.69 cm, outward of the leaders' turn) is the sigm law's own: the leaders
+# accelerate (4 · 0.08² = 0.0256 m/s² centripetal), and a smooth switching term can only
+# produce that acceleration with a nonzero argument, so a steady error remains ("a ball whose
+# size shrinks with ε"). The same law on ideal double integrators (no arm, no platform, no
+# dynamics) gives the same 1.69 cm (test_containment_p5); the arm's offset a in the controller
+# changes nothing (1.67 cm with a = 0). The other choices: ε = 0.02 → 0.95 cm (robots; 0.85 cm
+# ideal), ε = 0.01 → 1.16 cm (the 10 Hz sampling then dominates), sgn → 4.85 cm (chattering at
+# 10 Hz), no switching term → 9.9 cm. centroid_tol_m = 1.8 cm is the law's ball + 1 mm: it fails
+# for β = 0.15 (2.14 cm), α = 0.5 (2.08 cm) or ε = 0.06 (1.93 cm).
 metrics:
   last_fraction: 0.5
   error_tol_m: 0.05
-  centroid_tol_m: 0.02
+  centroid_tol_m: 0.018
   reach_tol_m: 0.1
   reach_time_s: 40
   smooth_ratio: 0.5

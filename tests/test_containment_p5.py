@@ -15,6 +15,7 @@ from hil.control.containment_p5 import (
     KinematicParams,
     containment_accel_m_s2,
     dynamic_compensation,
+    dynamic_compensation_request,
     effector_m,
     jacobian,
     kinematic_control,
@@ -104,6 +105,7 @@ def test_sigm_and_sgn():
     assert s[-1] == pytest.approx(1 / 1.05)
     assert np.array_equal(switch(x, "sgn", 0.05), np.sign(x))
     assert np.allclose(sigm(x, 1e-9), np.sign(x), atol=1e-6)   # ε → 0 gives sgn
+    assert np.array_equal(switch(x, "none", 0.05), np.zeros(5))  # the negative control
 
 
 def test_containment_law_terms():
@@ -208,6 +210,11 @@ def test_dynamic_compensation_tracks_the_reference_and_respects_limits():
     assert tr["w_rad_s"] == pytest.approx(0.8, abs=1e-3)
     big = dynamic_compensation((5.0, -20.0), (50.0, -50.0), (0.0, 0.0), dp)
     assert big[0] == pytest.approx(1.2) and big[1] == pytest.approx(-5.24)
+    # the request before the clamp (what the limit check reads) is what eq. 15 asked
+    req = dynamic_compensation_request((5.0, -20.0), (50.0, -50.0), (0.0, 0.0), dp)
+    assert req[0] == pytest.approx(0.2604 * (50 + 2 * 5 / 5.5)) and req[1] < -5.24
+    small = dynamic_compensation_request(vc, (0.1, 0.0), (0.4, 0.7), dp)
+    assert np.array_equal(dynamic_compensation(vc, (0.1, 0.0), (0.4, 0.7), dp), small)
     # the identified model alone: a constant command settles to u = u_ref/θ4 (ω = 0)
     p2 = MobileManipulator()
     p2.set_command(0.5, 0.0, (0, 0, 0))
@@ -234,3 +241,47 @@ def test_plant_is_deterministic_and_virtual_leader_is_exact():
     tr = vl.truth()
     assert tr["hx_m"] == pytest.approx(4 * math.cos(0.2) + 1.0)
     assert tr["hvy_m_s"] == pytest.approx(0.32 * math.cos(0.2))
+
+
+def _circle_centroid_bias(kind: str, eps: float, beta: float = 0.2) -> tuple[float, float]:
+    """Eq. 6 on ideal double integrators (no arm, no platform), the paper's graph, leaders on
+    the experiment's circle (4 m, 0.08 rad/s), 10 Hz: the largest centroid error over 30-60 s
+    and its mean component outward of the turn [m]."""
+    w = solve_containment_weights(NAMES, LEADERS, POS, EDGES, PINS)
+    fol = [n for n in NAMES if n not in LEADERS]
+    p = ContainmentParams(1.0, beta, 1.0, eps, kind)  # type: ignore[arg-type]
+    D = -np.linalg.solve(w.laplacian[4:, 4:], w.laplacian[4:, :4])
+    r = {f: np.array([4.0 + math.cos(k), math.sin(k)]) for k, f in enumerate(fol)}
+    v = {f: np.zeros(2) for f in fol}
+    cen, out = [], []
+    for k in range(601):
+        t = 0.1 * k
+        c, s = math.cos(0.08 * t), math.sin(0.08 * t)
+        for n in LEADERS:
+            r[n] = 4 * np.array([c, s]) + POS[n]
+            v[n] = 0.32 * np.array([-s, c])
+        if t >= 30:
+            e = np.array([r[f] for f in fol]) - D @ np.array([r[n] for n in LEADERS])
+            cen.append(np.linalg.norm(e.mean(axis=0)))
+            out.append(e.mean(axis=0) @ np.array([c, s]))
+        acc = {}
+        for f in fol:
+            nb = w.neighbours(f)
+            a = [w.A[NAMES.index(f), NAMES.index(n)] for n in nb]
+            acc[f] = containment_accel_m_s2(r[f], v[f], [r[n] for n in nb], [v[n] for n in nb],
+                                            a, p)
+        for f in fol:
+            r[f] = r[f] + 0.1 * v[f] + 0.005 * acc[f]
+            v[f] = v[f] + 0.1 * acc[f]
+    return float(max(cen)), float(np.mean(out))
+
+
+def test_the_centroid_bias_is_the_sigm_laws_own_ball():
+    """The experiment's 1.69 cm centroid error (outward of the leaders' turn) is the smooth
+    law's: ideal double integrators give it too. It shrinks with ε (the paper's "ball whose
+    size shrinks with ε") and is five times larger without the switching term."""
+    cen, out = _circle_centroid_bias("sigm", 0.05)
+    assert cen == pytest.approx(0.0169, abs=3e-4) and out == pytest.approx(cen, rel=0.03)
+    assert _circle_centroid_bias("sigm", 0.02)[0] == pytest.approx(0.0085, abs=3e-4)
+    assert _circle_centroid_bias("none", 0.05)[0] > 0.08
+    assert _circle_centroid_bias("sigm", 0.05, beta=0.15)[0] > 0.018  # fails the tolerance

@@ -13,7 +13,9 @@ import pytest
 from drivers.factory import open_device
 from hil.cli import main
 from hil.experiment import load_experiment
-from hil.studies.base import RunSpec
+from hil.studies.base import RunData, RunResult, RunSpec
+from hil.studies.p5_containment.config import Metrics
+from hil.studies.p5_containment.scoring import containment_checks, containment_metrics
 from tests import config_variants
 from tests.config_variants import expect_error, line_of
 
@@ -125,7 +127,7 @@ def test_reference_and_controllers_types(tmp_path):
     expect_error(p, line_of(text, "x_m: true"), "reference.x_m", "got a boolean")
     p, text = variant(tmp_path, "  sgn:  {alpha_s: 1.0", "  # sgn:  {alpha_s: 1.0")
     text = text.replace("  sigm: {alpha_s: 1.0", "  # sigm: {alpha_s: 1.0").replace(
-        "\ncontrollers:\n", "\ncontrollers: {}\n")
+        "  no_switch: {", "  # no_switch: {").replace("\ncontrollers:\n", "\ncontrollers: {}\n")
     p.write_text(text)
     expect_error(p, line_of(text, "controllers: {}"), "controllers",
                  "expected a mapping of controllers")
@@ -248,13 +250,18 @@ def test_end_to_end_checks_pass(full_run):
     out, code = full_run
     summary = json.loads((out / "summary.json").read_text())
     assert code == 0 and summary["status"] == "completed"
-    assert {r["controller"] for r in summary["runs"]} == {"sigm", "sgn"}
+    assert {r["controller"] for r in summary["runs"]} == {"sigm", "sgn", "no_switch"}
     names = [c["name"] for c in summary["checks"]]
-    assert len(names) == 6 and any("smoother" in n for n in names)
+    assert len(names) == 9 and any("smoother" in n for n in names)
     assert all(c["passed"] for c in summary["checks"]), summary["checks"]
+    assert "no_switch (negative control, no switching term): errors leave the small ball" in names
     by = {r["controller"]: r["metrics"] for r in summary["runs"]}
-    assert by["sigm"]["steady_error_max_m"] < 0.05
+    assert by["sigm"]["steady_error_max_m"] < 0.05 < by["no_switch"]["steady_error_max_m"]
     assert by["sigm"]["tv_w_last_rad_s_per_s"] < 0.01 * by["sgn"]["tv_w_last_rad_s_per_s"]
+    # the limit check reads the requests: within the limits after the transient, beyond them
+    # (clamped) from the random starts; the applied commands never show it
+    assert by["sigm"]["max_req_u_last_m_s"] < 1.2 < by["sigm"]["max_req_u_m_s"]
+    assert by["sigm"]["req_over_limit_s"] > 1 and by["sigm"]["max_abs_u_m_s"] <= 1.2
     for png in ("p5_xy.png", "p5_commands.png", "p5_circle-sigm_errors.png"):
         assert (out / png).stat().st_size > 10_000
 
@@ -277,3 +284,66 @@ def test_deterministic_short_runs(tmp_path):
         sa = _rows(outs[0] / run / "states.csv")
         assert sa == _rows(outs[1] / run / "states.csv") and len(sa) == 12 * 31
         assert _rows(outs[0] / run / "commands.csv") == _rows(outs[1] / run / "commands.csv")
+
+
+# the hull check is its own claim --------------------------------------------------------------
+S = 3 / np.sqrt(2)
+CORNERS = np.array([[-S, S, 0.3], [-S, -S, 0.3], [S, -S, 0.3], [S, S, 0.3]])
+
+
+def _synthetic(follower_xy: list[tuple[float, float]]) -> RunData:
+    """Static leaders on the square, followers held at ``follower_xy`` for 10 s, still
+    commands within the limits."""
+    t = np.arange(0, 10.01, 0.1)
+    states = {f"L{k + 1}": {"t": t, **{f"h{a}_m": np.full(t.size, c[i])
+                                       for i, a in enumerate("xyz")}}
+              for k, c in enumerate(CORNERS)}
+    cmd = {k: np.zeros(t.size) for k in ("u_m_s", "w_rad_s", "u_c_req_m_s", "w_c_req_rad_s",
+                                          "u_req_m_s", "w_req_rad_s")}
+    commands = {}
+    for k, (x, y) in enumerate(follower_xy):
+        states[f"F{k + 1}"] = {"t": t, "hx_m": np.full(t.size, x), "hy_m": np.full(t.size, y),
+                               "hz_m": np.full(t.size, 0.3)}
+        commands[f"F{k + 1}"] = {"t": t, **cmd}
+    return RunData(RunSpec("synthetic", "sigm"), states, commands)
+
+
+def _verdicts(data: RunData, D: np.ndarray) -> dict[str, bool]:
+    fol = tuple(n for n in data.states if n.startswith("F"))
+    met = containment_metrics(data, ("L1", "L2", "L3", "L4"), fol, D, Metrics(), (1.2, 5.24))
+    checks = containment_checks([RunResult(data.spec, met, {})], {"sigm": "sigm"}, Metrics(),
+                                1.2, 5.24)
+    return {c.name.removeprefix("sigm: "): c.passed for c in checks}
+
+
+def test_hull_check_is_not_implied_by_the_error_check():
+    """A place 2 cm inside the top edge (D row: 0.4975 of L1 and L4, 0.0025 of L2 and L3) and
+    an error of 4 cm pointing out of the hull: the error check passes (< 5 cm), the hull check
+    fails; a follower 30 cm from its place at the centre: the other way round."""
+    D = np.array([[0.4975, 0.0025, 0.0025, 0.4975]])
+    place = D @ CORNERS
+    assert S - place[0, 1] == pytest.approx(0.0212, abs=1e-4)
+    v = _verdicts(_synthetic([(place[0, 0], place[0, 1] + 0.04)]), D)
+    assert v["effector errors stay in a small ball"]
+    assert not v["followers inside the leaders' hull"]
+    v = _verdicts(_synthetic([(place[0, 0], place[0, 1] - 0.01)]), D)
+    assert v["effector errors stay in a small ball"] and v["followers inside the leaders' hull"]
+    D = np.array([[0.25, 0.25, 0.25, 0.25]])
+    v = _verdicts(_synthetic([(0.3, 0.0)]), D)
+    assert v["followers inside the leaders' hull"]
+    assert not v["effector errors stay in a small ball"]
+
+
+def test_limit_check_reads_the_requests_not_the_clamped_commands():
+    """A run whose applied commands sit at the limits but whose request (before the clamps)
+    is 3 m/s in the last part fails the limit check; without the request keys it fails too."""
+    D = np.array([[0.25, 0.25, 0.25, 0.25]])
+    data = _synthetic([(0.0, 0.0)])
+    c = data.commands["F1"]
+    c["u_m_s"][:] = 1.2
+    c["u_req_m_s"][:] = 3.0
+    assert not _verdicts(data, D)["requested commands within the Pioneer 3-DX limits"]
+    c["u_req_m_s"][:] = 1.2
+    assert _verdicts(data, D)["requested commands within the Pioneer 3-DX limits"]
+    del c["w_c_req_rad_s"]
+    assert not _verdicts(data, D)["requested commands within the Pioneer 3-DX limits"]

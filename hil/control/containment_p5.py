@@ -6,11 +6,13 @@ Pure functions of arrays (Vizuete, Abad Torres, Leica, ICINCO 2017; papers.md §
   exact positive solution or with a follower no leader reaches);
 - ``containment_accel_m_s2``: the containment law of Cao et al. 2010 (RECONSTRUCTED from the
   garbled eq. 6) u_i = −Σ a_ij[(r_i − r_j) + α(v_i − v_j)] − β f(Σ a_ij[γ(r_i − r_j) + (v_i − v_j)])
-  with f = sigm (the paper's, x/(|x|+ε) per axis) or sgn (Cao's, the chattering baseline);
+  with f = sigm (the paper's, x/(|x|+ε) per axis), sgn (Cao's, the chattering baseline) or
+  none (the switching term removed: the negative control);
 - ``effector_m`` / ``jacobian``: the mobile manipulator's h(q) and its 3×5 Jacobian in
   (u, ω, q̇1, q̇2, q̇3), and the pseudo-inverse kinematic controller;
 - ``dynamic_compensation``: eq. 15, the De la Cruz-Carelli inverse-dynamics controller with
-  sigm saturation of the velocity error, bounded to the Pioneer 3-DX limits.
+  sigm saturation of the velocity error, bounded to the Pioneer 3-DX limits
+  (``dynamic_compensation_request``: the same before that bound, what eq. 15 asks for).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order
 
 Array = NDArray[np.float64]
-SwitchKind = Literal["sigm", "sgn"]
+SwitchKind = Literal["sigm", "sgn", "none"]
 Edge = tuple[str, str]
 
 # ---------------------------------------------------------------------------------------------
@@ -224,7 +226,10 @@ def sigm(x: ArrayLike, eps: float) -> Array:
 
 
 def switch(x: ArrayLike, kind: SwitchKind, eps: float) -> Array:
-    """The switching function of the law: ``sigm`` (the paper's) or ``sgn`` (Cao et al.)."""
+    """The switching function of the law: ``sigm`` (the paper's), ``sgn`` (Cao et al.) or
+    ``none`` (zero: the switching term removed, the negative control)."""
+    if kind == "none":
+        return np.zeros_like(np.asarray(x, dtype=float))
     if kind == "sgn":
         return np.asarray(np.sign(np.asarray(x, dtype=float)))
     return sigm(x, eps)
@@ -353,9 +358,9 @@ def clamp_platform(u_m_s: float, w_rad_s: float, max_u: float, max_w: float
     return (max(-max_u, min(max_u, u_m_s)), max(-max_w, min(max_w, w_rad_s)))
 
 
-def dynamic_compensation(v_c: ArrayLike, vdot_c: ArrayLike, v: ArrayLike,
-                         p: DynamicParams) -> Array:
-    """[u_ref, ω_ref] = H(v̇_c + K sigm(v_c − v)) + C(v) v, clamped to the Pioneer limits.
+def dynamic_compensation_request(v_c: ArrayLike, vdot_c: ArrayLike, v: ArrayLike,
+                                 p: DynamicParams) -> Array:
+    """[u_ref, ω_ref] = H(v̇_c + K sigm(v_c − v)) + C(v) v, NOT clamped (what eq. 15 asks).
 
     H = diag(θ1, θ2), C(v) = [[θ4, −θ3 ω], [θ5 ω, θ6]] (De la Cruz & Carelli 2006): with an exact
     model the velocity error obeys ṽ̇ = −K sigm(ṽ), so v → v_c.
@@ -366,5 +371,11 @@ def dynamic_compensation(v_c: ArrayLike, vdot_c: ArrayLike, v: ArrayLike,
     u, w = (float(x) for x in np.asarray(v, dtype=float))
     err = vc - np.array([u, w])
     sig = vd + np.array([p.k_u, p.k_w]) * sigm(err, p.eps)
-    ref = np.array([t1 * sig[0] + t4 * u - t3 * w * w, t2 * sig[1] + t5 * u * w + t6 * w])
+    return np.array([t1 * sig[0] + t4 * u - t3 * w * w, t2 * sig[1] + t5 * u * w + t6 * w])
+
+
+def dynamic_compensation(v_c: ArrayLike, vdot_c: ArrayLike, v: ArrayLike,
+                         p: DynamicParams) -> Array:
+    """``dynamic_compensation_request`` clamped to the Pioneer limits (what is sent)."""
+    ref = dynamic_compensation_request(v_c, vdot_c, v, p)
     return np.array(clamp_platform(float(ref[0]), float(ref[1]), p.max_u_m_s, p.max_w_rad_s))

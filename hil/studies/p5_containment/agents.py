@@ -7,6 +7,12 @@ u_i (eq. 6, sigm or sgn) → velocity reference v_ref (``integrate``: v_ref += u
 double integrator of Cao et al.; ``measured``: v_ref = v_i + u_i dt) → [u_c, ω_c, q̇] =
 J# v_ref + null-space posture term → (u_c, ω_c) clamped to the Pioneer limits → eq. 15 with
 v̇_c by backward difference → (u_ref, ω_ref) clamped → device.
+
+Besides the device's keys the command carries diagnostics: the containment acceleration
+``a*``, the velocity reference ``v*_ref``, the clamped kinematic command ``u_c``/``w_c`` and
+the REQUESTS before any clamp (ours or the device's): ``u_c_req``/``w_c_req`` (J# v_ref) and
+``u_req``/``w_req`` (eq. 15). The limit check reads the requests, not what the clamps let
+through.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from hil.control.containment_p5 import (
     KinematicParams,
     clamp_platform,
     containment_accel_m_s2,
-    dynamic_compensation,
+    dynamic_compensation_request,
     kinematic_control,
 )
 from hil.studies.base import AgentLogic, State
@@ -83,15 +89,18 @@ class FollowerAgent(AgentLogic):
         self.v_ref = base + acc * dt
         q = (own["q1_rad"], own["q2_rad"], own["q3_rad"])
         qd = kinematic_control(own["theta_rad"], q, self.v_ref, self.arm, self.kin)
-        vc = np.array(clamp_platform(float(qd[0]), float(qd[1]), self.dyn.max_u_m_s,
-                                     self.dyn.max_w_rad_s))
+        lim_u, lim_w = self.dyn.max_u_m_s, self.dyn.max_w_rad_s
+        vc = np.array(clamp_platform(float(qd[0]), float(qd[1]), lim_u, lim_w))
         vdot = np.zeros(2) if self.vc_prev is None else (vc - self.vc_prev) / dt
         self.vc_prev = vc
-        ref = dynamic_compensation(vc, vdot, (own["u_m_s"], own["w_rad_s"]), self.dyn)
+        req = dynamic_compensation_request(vc, vdot, (own["u_m_s"], own["w_rad_s"]), self.dyn)
+        ref = clamp_platform(float(req[0]), float(req[1]), lim_u, lim_w)
         self.last_t = t_s
-        return {"u_m_s": float(ref[0]), "w_rad_s": float(ref[1]),
+        return {"u_m_s": ref[0], "w_rad_s": ref[1],
                 "q1_rate_rad_s": float(qd[2]), "q2_rate_rad_s": float(qd[3]),
                 "q3_rate_rad_s": float(qd[4]), "u_c_m_s": float(vc[0]),
                 "w_c_rad_s": float(vc[1]), "ax_m_s2": float(acc[0]), "ay_m_s2": float(acc[1]),
                 "az_m_s2": float(acc[2]), "vx_ref_m_s": float(self.v_ref[0]),
-                "vy_ref_m_s": float(self.v_ref[1]), "vz_ref_m_s": float(self.v_ref[2])}
+                "vy_ref_m_s": float(self.v_ref[1]), "vz_ref_m_s": float(self.v_ref[2]),
+                "u_c_req_m_s": float(qd[0]), "w_c_req_rad_s": float(qd[1]),
+                "u_req_m_s": float(req[0]), "w_req_rad_s": float(req[1])}

@@ -118,7 +118,7 @@ class Offset(KeysFirst):
     y_m: float = Field(description="desired y offset from the reference point [m]")
 
 
-Switch = Literal["sigm", "sgn"]
+Switch = Literal["sigm", "sgn", "none"]
 
 
 class Controller(KeysFirst):
@@ -130,7 +130,9 @@ class Controller(KeysFirst):
                              "the switching term [1/s]")
     eps: float = Field(gt=0, description="ε of sigm(x) = x/(|x| + ε) (unused by sgn) [m/s]")
     switch: Switch = Field(description="the switching function: 'sigm' (the paper's smooth "
-                           "law) or 'sgn' (Cao et al.'s, the chattering baseline)")
+                           "law), 'sgn' (Cao et al.'s, the chattering baseline) or 'none' (the "
+                           "switching term removed: the negative control, which must leave "
+                           "the small ball)")
 
 
 class Graph(KeysFirst):
@@ -314,8 +316,9 @@ class Metrics(KeysFirst):
                                  "of the run, at its end")
     error_tol_m: float = Field(0.05, gt=0, description="largest effector error over the last "
                                "part [m]")
-    centroid_tol_m: float = Field(0.02, gt=0, description="largest centroid error over the "
-                                  "last part [m]")
+    centroid_tol_m: float = Field(0.018, gt=0, description="largest centroid error over the "
+                                  "last part [m] (the sigm law leaves a ball even on ideal "
+                                  "double integrators: 0.0169 m for the file's gains)")
     reach_tol_m: float = Field(0.1, gt=0, description="after the reach time every follower "
                                "stays within this of its place [m]")
     reach_time_s: float = Field(40.0, gt=0, description="latest reach time of the sigm law [s]")

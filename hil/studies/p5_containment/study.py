@@ -157,7 +157,8 @@ class P5Containment(Study[P5Config]):
 
     def metrics(self, data: RunData) -> dict[str, float]:
         return containment_metrics(data, self.leaders, self.followers, self.desired_matrix(),
-                                   self.config.metrics)
+                                   self.config.metrics,
+                                   (self.dyn.max_u_m_s, self.dyn.max_w_rad_s))
 
     def paper_values(self, run: RunSpec) -> dict[str, float]:
         # Figures only (Figs. 6-13); the Pioneer limits are the paper's numbers.
