@@ -272,7 +272,8 @@ class RunChannels:
         self._camera: Any = None
         self._camera_t: float | None = None
         self._json_schemas: dict[str, foxglove.Schema] = {}
-        self._fresh = False
+        self._pending: dict[int, dict[str, dict[str, Any]]] = {}
+        self._emitted = -(2 ** 62)
 
     # the bytes, to both sinks
     def emit(self, topic: str, msg: Any, ns: int) -> None:
@@ -307,8 +308,7 @@ class RunChannels:
     def state(self, msg: Mapping[str, Any]) -> None:
         robot = str(msg.get("robot", ""))
         if robot and "x_m" in msg and "y_m" in msg:
-            self._states[robot] = dict(msg)
-            self._fresh = True
+            self._pending.setdefault(int(msg.get("tick", -1)), {})[robot] = dict(msg)
         self._note_time(msg)
 
     def event(self, msg: Mapping[str, Any]) -> None:
@@ -331,11 +331,18 @@ class RunChannels:
 
     # one period
     def period(self) -> None:
-        """End of a period: the scene as the recorder last saw it, once."""
-        if not self._fresh:  # nothing new since the last period (the run's final flush)
-            return
-        self._fresh = False
-        t, ns = self._t, _ns(self._t)
+        """End of a period: one scene per tick whose states arrived in it (a state that comes
+        after its tick's scene, late on a loaded machine, joins the next scene)."""
+        for tick in sorted(self._pending):
+            batch = self._pending.pop(tick)
+            self._states.update(batch)
+            if tick > self._emitted:
+                self._emitted = tick
+                self._scene(max(float(m.get("t_s", 0.0)) for m in batch.values()))
+        self._record_camera()
+
+    def _scene(self, t: float) -> None:
+        ns = _ns(t)
         if self._periods % self._arena_every == 0 and (self.scene.outline or
                                                        self.scene.corners):
             self.emit("/arena", self._arena(t), ns)
@@ -360,7 +367,6 @@ class RunChannels:
         if refs:
             self.emit("/references", fm.PosesInFrame(timestamp=stamp(t), frame_id=TABLE, poses=[
                 _pose(x, y, 0.0, th) for x, y, th in refs.values()]), ns)
-        self._record_camera()
         self._metrics(t, ns, refs)
 
     def _references(self) -> dict[str, tuple[float, float, float]]:
