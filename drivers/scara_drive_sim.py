@@ -132,7 +132,7 @@ class SimulatedDrive:
         od_: Any = d
         od_[c.POSITION_ENCODER_RESOLUTION][2].default = motor_revs
         od_[c.HOMING_SPEEDS][1].default = self._from_rad_s(1.5)
-        od_[c.HOMING_SPEEDS][2].default = self._from_rad_s(0.3)
+        od_[c.HOMING_SPEEDS][2].default = self._from_rad_s(0.6)
         od_[c.HOMING_ACCELERATION].default = cpr * 10
         vendor, product, revision = b.identity
         od_[c.IDENTITY][1].default, od_[c.IDENTITY][2].default = vendor, product

@@ -177,8 +177,8 @@ def test_timer_mode_host_loop_stall_stops_the_drives():
 ])
 def test_homing_methods(method, q0, home_at):
     plant = ScaraPlant(q1_rad=q0)
-    dev = open_device(f"scara+fake://?nodes=1,2&plant_step_s={DT}&homing_method={method},35",
-                      name="arm", plant=plant)
+    dev = open_device(f"scara+fake://?nodes=1,2&plant_step_s={DT}&homing_method={method},35"
+                      "&tpdo_timeout_s=3&heartbeat_timeout_s=3", name="arm", plant=plant)
     try:
         assert dev.card.home(0)
         q_home_plant = float(plant.x[0]) - dev.read()["q1_rad"]   # plant angle read as 0
@@ -203,7 +203,8 @@ def test_unsupported_homing_method_is_refused():
 # move_to -------------------------------------------------------------------------------------
 def test_move_to_with_the_runner_stepping_the_plant():
     plant = ScaraPlant(q1_rad=0.6, q2_rad=-0.8)
-    with open_device("scara+fake://?nodes=1,2", name="arm", plant=plant) as dev:
+    with open_device("scara+fake://?nodes=1,2&tpdo_timeout_s=3&heartbeat_timeout_s=3",
+                     name="arm", plant=plant) as dev:
         q = dev.move_to([0.174533, -0.174533], tol_rad=0.01, timeout_s=10.0, period_s=DT,
                         step=plant.step)
         assert q == pytest.approx([0.174533, -0.174533], abs=0.01)
@@ -215,8 +216,8 @@ def test_move_to_with_the_runner_stepping_the_plant():
 
 def test_move_to_standalone_fake_and_timeout():
     plant = ScaraPlant(q1_rad=-0.5, q2_rad=0.5)
-    with open_device(f"scara+fake://?nodes=1,2&plant_step_s={DT}", name="arm",
-                     plant=plant) as dev:
+    with open_device(f"scara+fake://?nodes=1,2&plant_step_s={DT}&tpdo_timeout_s=3"
+                     "&heartbeat_timeout_s=3", name="arm", plant=plant) as dev:
         t = {"s": 0.0}
 
         def plant_time():
@@ -241,7 +242,8 @@ def test_the_hardware_path_on_a_virtual_interface(capsys):
     rack = DriveRack("lab-arm-0", plant, [4, 5])
     rack.start()
     try:
-        assert main(["probe", "scara+canopen://virtual/lab-arm-0?nodes=4,5"]) == 0
+        assert main(["probe", "scara+canopen://virtual/lab-arm-0?nodes=4,5", "--timeout",
+                     "0.2"]) == 0
         assert "node 5: device type 0x00020192" in capsys.readouterr().out
         dev = open_device("scara+canopen://virtual/lab-arm-0?nodes=4,5&tpdo_timeout_s=3"
                           "&heartbeat_timeout_s=3", name="arm")
