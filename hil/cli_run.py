@@ -8,6 +8,8 @@ from typing import Any
 
 from hil.errors import HilError
 from hil.experiment import load_experiment
+from hil.foxglove_channels import DEFAULT_LIVE, parse_live, stop_live_servers
+from hil.html_report import write_index, write_report
 from hil.report import format_report, make_plots, regenerate
 from hil.runner import Runner, RunOptions
 
@@ -36,12 +38,20 @@ def register(sub: Any) -> None:
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
     run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                      help="progress bar (default: only on a terminal)")
+    run.add_argument("--live", nargs="?", const=DEFAULT_LIVE, metavar="HOST:PORT",
+                     help="serve the run live to Foxglove (WebSocket) while it goes: poses, "
+                          "arena, camera, events, states, commands (default "
+                          f"{DEFAULT_LIVE}; give a lab host's address to serve beyond this "
+                          "machine; port 0: any free port, printed)")
     run.set_defaults(func=_run)
 
     rep = sub.add_parser("report", help="recompute metrics, checks and plots of a result folder",
-                         description="Regenerate summary.json's metrics and checks and the "
-                                     "plots from a result folder's recorded tables.")
-    rep.add_argument("folder", type=Path)
+                         description="Regenerate summary.json's metrics and checks, the "
+                                     "plots and report.html from a result folder's recorded "
+                                     "tables. A folder of experiments (what `hil run A B "
+                                     "--out DIR` writes) gets each redone and an index.html.")
+    rep.add_argument("folder", type=Path, help="an experiment's result folder, or a folder of "
+                                               "them")
     rep.set_defaults(func=_report)
 
 
@@ -71,7 +81,16 @@ def _run(args: argparse.Namespace) -> int:
             raise HilError(f"{path}: experiment '{exp.name}' is also {seen[exp.name]}: each "
                            "experiment of one command needs its own name (its result folder)")
         seen[exp.name] = path
-    codes = []
+    if args.live is not None:
+        parse_live(args.live)  # a bad address is bad input before anything runs
+    try:
+        return _run_all(args, experiments)
+    finally:
+        stop_live_servers()
+
+
+def _run_all(args: argparse.Namespace, experiments: list[Any]) -> int:
+    codes, pages = [], []
     for exp in experiments:
         if args.out is None:
             out = Path("results") / exp.name
@@ -79,24 +98,49 @@ def _run(args: argparse.Namespace) -> int:
             out = args.out / exp.name if len(experiments) > 1 else args.out
         runner = Runner(exp, RunOptions(backend=args.backend, out=out, seed=args.seed,
                                         realtime=args.realtime, lab=args.lab,
-                                        progress=args.progress, overwrite=args.overwrite))
+                                        progress=args.progress, overwrite=args.overwrite,
+                                        live=args.live))
         summary = runner.run()
         print(format_report(summary))
         if not args.no_plots:
             plots = make_plots(exp, out, summary)
             if plots:
                 print(f"\nplots: {', '.join(str(p) for p in plots)}")
-        print(f"results: {out}/ (summary.json, <case>-<controller>/states.csv, commands.csv, "
-              "events.csv, recording.mcap)\n")
+        print(f"report: {write_report(out, summary)}")
+        pages.append((out, summary))
+        print(f"results: {out}/ (summary.json, report.html, <case>-<controller>/states.csv, "
+              "commands.csv, events.csv, recording.mcap)\n")
         codes.append(_exit_code(summary))
         if codes[-1] == 130:
             break
+    if len(experiments) > 1:
+        print(f"index: {write_index(args.out or Path('results'), pages)}")
     return max(codes)
 
 
+def _experiment_folders(folder: Path) -> list[Path]:
+    """``folder`` itself if it holds a summary.json, else its subfolders that do."""
+    if (folder / "summary.json").exists():
+        return [folder]
+    found = sorted(d for d in folder.iterdir() if (d / "summary.json").exists()) \
+        if folder.is_dir() else []
+    if not found:
+        raise HilError(f"{folder}: no summary.json here or in its subfolders (is this a hil "
+                       "result folder?)")
+    return found
+
+
 def _report(args: argparse.Namespace) -> int:
-    summary, plots = regenerate(args.folder)
-    print(format_report(summary))
-    if plots:
-        print(f"\nplots: {', '.join(str(p) for p in plots)}")
-    return _exit_code(summary)
+    folders = _experiment_folders(args.folder)
+    codes, pages = [], []
+    for folder in folders:
+        summary, plots = regenerate(folder)
+        print(format_report(summary))
+        if plots:
+            print(f"\nplots: {', '.join(str(p) for p in plots)}")
+        print(f"report: {write_report(folder, summary)}\n")
+        pages.append((folder, summary))
+        codes.append(_exit_code(summary))
+    if folders != [args.folder]:
+        print(f"index: {write_index(args.folder, pages)}")
+    return max(codes)
