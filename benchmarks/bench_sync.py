@@ -1,6 +1,8 @@
-"""SYNC period at 5 ms in wall-clock mode: the SCARA driver's timer SYNC (``sync=timer``:
-canopen's ``network.sync.start``) and the old SYNC-per-exchange from the control loop, each
-against a plain python-can periodic send (``bus.send_periodic``) interleaved in the same run.
+"""SYNC period at 5 ms in wall-clock mode: the SCARA driver's timer SYNC (``sync=timer``; on the
+virtual bus, which has no timer of its own, the driver's deadline thread that skips missed slots;
+on socketcan it would be canopen's ``network.sync.start`` = the kernel's BCM) and the old
+SYNC-per-exchange from the control loop, each against a plain python-can periodic send
+(``bus.send_periodic``, thread-based on the virtual bus) interleaved in the same run.
 
 Every segment measures the SYNC frames (0x080) with a sniffer bus on the same virtual channel (the
 virtual bus stamps a frame when it is sent) while a control loop runs the arm at 5 ms
@@ -128,7 +130,7 @@ def main() -> None:
     finally:
         stop.set()
     labels = {"plain": "python-can bus.send_periodic (reference)",
-              "timer": "driver sync=timer (network.sync.start)",
+              "timer": "driver sync=timer (deadline thread)",
               "exchange": "driver sync=exchange (SYNC from the control loop)"}
     rows: list[list[object]] = []
     ref_p99 = float(np.percentile(np.concatenate(got["plain"]), 99))

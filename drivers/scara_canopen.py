@@ -14,7 +14,9 @@ Query keys (per-joint values as ``a,b`` or one value for both; unknown keys are 
   can.KEY            passed to python-can's Bus (e.g. can.bitrate=500000, can.fd=true); bitrate=
                      is kept as a shorthand
   sync               ``exchange`` (one SYNC per exchange: lockstep, deterministic) or ``timer``
-                     (SYNC from canopen's network.sync.start every sync_period_s, jitter recorded);
+                     (SYNC every sync_period_s from the interface's own timer through canopen's
+                     network.sync.start where it has one, e.g. socketcan BCM, else from a thread
+                     that skips missed slots instead of bursting; jitter recorded);
                      default: exchange when the run's clock is lockstep (or, without a clock, for
                      the fake), else timer
   sync_period_s      timer SYNC period (default 0.005)
@@ -242,6 +244,22 @@ class TapBus(can.BusABC):
         return msg, True
 
     @property
+    def native_periodic(self) -> bool:
+        """True when the wrapped interface times periodic frames itself (socketcan's kernel
+        BCM, adapters with their own scheduler)."""
+        return type(self.inner)._send_periodic_internal is not can.BusABC._send_periodic_internal
+
+    def _send_periodic_internal(self, msgs: Any, period: float, duration: float | None = None,
+                                autostart: bool = True, modifier_callback: Any = None) \
+            -> can.broadcastmanager.CyclicSendTaskABC:
+        if self.native_periodic:   # the interface's own timer (frames reach the log as loopback)
+            return self.inner.send_periodic(msgs, period, duration, store_task=False,
+                                            autostart=autostart,
+                                            modifier_callback=modifier_callback)
+        return super()._send_periodic_internal(msgs, period, duration, autostart,
+                                               modifier_callback)
+
+    @property
     def state(self) -> can.BusState:
         return self.inner.state
 
@@ -252,6 +270,39 @@ class TapBus(can.BusABC):
     def shutdown(self) -> None:
         super().shutdown()
         self.inner.shutdown()
+
+
+class _SyncTimer:
+    """SYNC every ``period_s`` from a thread on absolute deadlines (CiA 301 SYNC producer) for
+    interfaces without their own periodic timer. A slot missed by more than a period is skipped,
+    not caught up: no bursts of SYNC after a stall (python-can's thread-based periodic send sends
+    the missed frames back to back)."""
+
+    def __init__(self, network: canopen.Network, period_s: float) -> None:
+        self.network, self.period_s = network, period_s
+        self.skipped = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="canopen-sync")
+        self._thread.start()
+
+    def _run(self) -> None:
+        due = time.perf_counter() + self.period_s
+        while not self._stop.wait(max(0.0, due - time.perf_counter())):
+            try:
+                self.network.send_message(0x080, b"")
+            except Exception as exc:
+                log.warning("SYNC: %s", exc)
+            due += self.period_s
+            late = time.perf_counter() - due
+            if late > 0:
+                missed = int(late // self.period_s) + 1
+                self.skipped += missed
+                due += missed * self.period_s
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(1.0)
 
 
 class _BusWatch(can.Listener):
@@ -342,6 +393,7 @@ class Cia402Card(MotionCard):
         self._last_exchange = 0.0
         self._loop_armed = False     # the host heartbeat follows the control loop once it runs
         self._sync_stamps: collections.deque[float] = collections.deque(maxlen=200_000)
+        self._sync_timer: _SyncTimer | None = None
         self._log_writer: Any = None
         self.cycles = 0
         self.tpdo_timeouts = 0
@@ -412,8 +464,7 @@ class Cia402Card(MotionCard):
             for ax in self.axes:
                 ax.node.nmt.state = "OPERATIONAL"
             if self.timer_sync:
-                assert self.network is not None
-                self.network.sync.start(self.opts.sync_period_s)
+                self._start_sync()
             self._monitoring = True
             self._cycle()
             for axis in range(self.n_axes):
@@ -599,6 +650,30 @@ class Cia402Card(MotionCard):
                                        f"{self.TIMEOUT_SWITCH_OP_MODE:g} s")
             time.sleep(self.POLL_S)
 
+    # SYNC timer --------------------------------------------------------------------------------
+    def _start_sync(self) -> None:
+        """The interface's own periodic timer where it has one (canopen's network.sync.start:
+        python-can send_periodic, e.g. socketcan BCM), else ``_SyncTimer``."""
+        net, tap = self.network, self.tap
+        assert net is not None and tap is not None
+        if tap.native_periodic:
+            net.sync.start(self.opts.sync_period_s)
+        else:
+            self._sync_timer = _SyncTimer(net, self.opts.sync_period_s)
+
+    def _stop_sync(self) -> None:
+        timer, self._sync_timer = self._sync_timer, None
+        if timer is not None:
+            timer.stop()
+            self._sync_skipped = timer.skipped
+        if self.network is not None:
+            try:
+                self.network.sync.stop()
+            except Exception:
+                pass
+
+    _sync_skipped = 0
+
     # host heartbeat ------------------------------------------------------------------------------
     def _start_host_heartbeat(self) -> None:
         if self.opts.host_heartbeat_ms <= 0 or self._hb_thread is not None:
@@ -628,8 +703,7 @@ class Cia402Card(MotionCard):
     def silence_host(self) -> None:
         """Stop everything the host sends (heartbeat, SYNC): as if the host died. For tests."""
         self._hb_stop.set()
-        if self.network is not None:
-            self.network.sync.stop()
+        self._stop_sync()
         self._monitoring = False
 
     # callbacks (canopen's receive thread: never block here) -------------------------------------
@@ -685,12 +759,7 @@ class Cia402Card(MotionCard):
                              f"{hb} ms, 0x6007 = {self.opts.abort_option} {action})")
         self._bus_off = True
         self._hb_stop.set()              # a controller off the bus sends nothing
-        net = self.network
-        if net is not None:
-            try:
-                net.sync.stop()
-            except Exception:
-                pass
+        self._stop_sync()
         with self._cond:
             self._cond.notify_all()
 
@@ -1110,13 +1179,10 @@ class Cia402Card(MotionCard):
         if self._hb_thread is not None:
             self._hb_thread.join(1.0)
             self._hb_thread = None
+        self._stop_sync()
         net, self.network = self.network, None
         self._monitoring = False
         if net is not None:
-            try:
-                net.sync.stop()
-            except Exception:
-                pass
             self.stop_can_log()
             try:
                 net.disconnect()
@@ -1134,6 +1200,10 @@ class Cia402Card(MotionCard):
 
     def link_stats(self) -> dict[str, float]:
         out = {"sync_cycles": float(self.cycles), "tpdo_timeouts": float(self.tpdo_timeouts)}
+        if self.timer_sync:
+            timer = self._sync_timer
+            out["sync_skipped"] = float(timer.skipped if timer is not None
+                                        else self._sync_skipped)
         periods = sorted(self.sync_periods_ms())
         if periods:
             out["sync_period_p50_ms"] = periods[len(periods) // 2]

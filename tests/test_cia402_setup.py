@@ -259,3 +259,36 @@ def test_the_hardware_path_on_a_virtual_interface(capsys):
             dev.close()
     finally:
         rack.stop()
+
+
+def test_sync_timer_skips_missed_slots_instead_of_bursting():
+    from drivers.scara_canopen import _SyncTimer
+
+    class _Net:
+        def __init__(self) -> None:
+            self.sent: list[float] = []
+
+        def send_message(self, can_id: int, data: bytes) -> None:
+            assert can_id == 0x080 and data == b""
+            self.sent.append(time.perf_counter())
+            if len(self.sent) == 2:
+                time.sleep(0.05)           # a 50 ms stall: ten 5 ms slots missed
+
+    net = _Net()
+    t0 = time.perf_counter()
+    timer = _SyncTimer(net, 0.005)        # type: ignore[arg-type]
+    time.sleep(0.1)
+    timer.stop()
+    elapsed = time.perf_counter() - t0
+    assert timer.skipped >= 9
+    assert len(net.sent) <= elapsed / 0.005 - timer.skipped + 2   # the missed ones never sent
+
+
+def test_the_virtual_bus_has_no_timer_of_its_own():
+    from drivers.scara_canopen import TapBus
+
+    bus = TapBus(can.Bus(channel="tap-test", interface="virtual"))
+    try:
+        assert not bus.native_periodic
+    finally:
+        bus.shutdown()
