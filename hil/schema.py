@@ -18,26 +18,62 @@ import typing
 from collections.abc import Mapping
 from typing import Annotated, Any, TypeVar, Union, get_args, get_origin
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
-from pydantic_core import ErrorDetails
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import ErrorDetails, InitErrorDetails, PydanticCustomError
 
 from hil.config import Node, kind_of
 from hil.errors import ConfigError
 
-__all__ = ["Field", "Section", "parse", "describe_fields"]
+__all__ = ["Field", "Section", "describe_fields", "error_at", "missing_at", "parse", "unknown_at"]
 
 M = TypeVar("M", bound=BaseModel)
+
+
+Loc = tuple[str | int, ...]
+
+
+def error_at(loc: Loc, message: str, value: Any = None) -> ValidationError:
+    """An error placed at ``loc`` *below* the field a validator checks (an entry of a mapping,
+    an item of a list): raise it inside the validator and ``parse`` reports that entry's own
+    line and dotted field."""
+    err = PydanticCustomError("hil_config", "{message}", {"message": message})
+    return ValidationError.from_exception_data("hil", [InitErrorDetails(type=err, loc=loc,
+                                                                         input=value)])
+
+
+def missing_at(loc: Loc) -> ValidationError:
+    """'missing required field' at ``loc`` (a key that a rule across fields requires)."""
+    return ValidationError.from_exception_data(
+        "hil", [InitErrorDetails(type="missing", loc=loc, input=None)])
+
+
+def unknown_at(loc: Loc, value: Any = None) -> ValidationError:
+    """'unknown key' at ``loc`` (a name that must be one of another section's)."""
+    return ValidationError.from_exception_data(
+        "hil", [InitErrorDetails(type="extra_forbidden", loc=loc, input=value)])
 
 
 class Section(BaseModel):
     """Base of every typed section: unknown keys, wrong types and non-finite numbers are errors.
 
     ``strict``: a string is not a number and ``true`` is not 1. Sequences are ``list[...]`` (a
-    strict tuple would refuse YAML's lists).
+    strict tuple would refuse YAML's lists). Unknown keys are reported before missing ones, so
+    a misspelt required key is named as such (with the nearest valid name), not as missing.
     """
 
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True,
                               arbitrary_types_allowed=True)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _unknown_keys_first(cls, data: Any) -> Any:
+        if isinstance(data, Mapping) and cls.model_config.get("extra") == "forbid":
+            names = set(cls.model_fields) | {f.alias for f in cls.model_fields.values()
+                                              if f.alias}
+            for key in data:
+                if key not in names:
+                    raise unknown_at((key,), data[key])
+        return data
 
 
 _TYPE_WORDS = {

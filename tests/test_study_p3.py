@@ -218,7 +218,9 @@ def test_two_robots_are_refused(tmp_path: Path):
                        "  arm2: {role: arm, model: scara, initial: {}}\n  arm: {role: arm,")
     with pytest.raises(ConfigError) as info:
         load_experiment(path)
-    assert str(info.value) == "robots: P3 drives exactly one arm, got 2 robots (arm2, arm)"
+    text = str(info.value)
+    assert text.startswith(f"{path}:")  # placed at the line of 'robots'
+    assert text.endswith(": robots: P3 drives exactly one arm, got 2 robots (arm2, arm)")
 
 
 def test_hil_run_through_the_runner_short(tmp_path: Path):

@@ -10,35 +10,27 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal, NoReturn, cast
+from typing import Annotated, Any, Literal, cast
 
 import numpy as np
 from pydantic import (
     AfterValidator,
     ConfigDict,
-    ValidationError,
     ValidationInfo,
     field_validator,
     model_validator,
 )
-from pydantic_core import PydanticCustomError
 
 from hil.control import graph as gr
 from hil.control.expr import compile_expression
 from hil.control.formation_p1 import ANFFCParams, CAParams, NFCParams
-from hil.schema import Field, Section
+from hil.schema import Field, Section, error_at
 from hil.studies.base import RobotSection, setup_of
 from sim_backends.diffdrive import geometry_for_model
 
 CONTROLLERS = ("CA", "NFC", "ANFFC")
 FUZZY_SETS = 6
 HEAD_KEYS = ("x_m", "y_m", "theta_rad")
-
-
-def fail_at(loc: tuple[str | int, ...], message: str, value: Any) -> NoReturn:
-    """An error at ``loc`` below the value being validated (its own line and dotted field)."""
-    raise ValidationError.from_exception_data("p1_formation", [
-        {"type": PydanticCustomError("value_error", message), "loc": loc, "input": value}])
 
 
 def _a_robot(value: str, info: ValidationInfo) -> str:
@@ -71,11 +63,11 @@ class P1Robot(RobotSection):
     def _head_point(cls, value: dict[str, float]) -> dict[str, float]:
         for key in value:
             if key not in HEAD_KEYS:
-                fail_at((key,), f"unknown key '{key}' (the initial head point is x_m, y_m, "
+                raise error_at((key,), f"unknown key '{key}' (the initial head point is x_m, y_m, "
                         "theta_rad)", value)
         for key in ("x_m", "y_m"):
             if key not in value:
-                fail_at((key,), "missing required field", value)
+                raise error_at((key,), "missing required field", value)
         return value
 
 
@@ -153,7 +145,7 @@ class Graph(Section):
     def _every_robot_once(cls, value: list[str], info: ValidationInfo) -> list[str]:
         for i, name in enumerate(value):
             if name in value[:i]:
-                fail_at((i,), f"'{name}' is listed twice (as leader or follower)", value)
+                raise error_at((i,), f"'{name}' is listed twice (as leader or follower)", value)
         if not value:
             raise ValueError("at least one follower is needed")
         leader = info.data.get("leader")
@@ -296,7 +288,7 @@ class Robust(Section):
     @model_validator(mode="after")
     def _width(self) -> Robust:
         if self.kind == "boundary" and self.boundary_width is None:
-            fail_at(("boundary_width",), "missing required field", None)
+            raise error_at(("boundary_width",), "missing required field", None)
         return self
 
 
@@ -448,8 +440,8 @@ class Paper(Section):
     def _known_table(self) -> Paper:
         tables = self.tables()
         if self.compare is not None and self.compare not in tables:
-            fail_at(("compare",), f"'{self.compare}' is not one of {', '.join(sorted(tables))}",
-                    self.compare)
+            raise error_at(("compare",), f"'{self.compare}' is not one of "
+                           f"{', '.join(sorted(tables))}", self.compare)
         return self
 
     def tables(self) -> dict[str, PaperTable]:
@@ -518,11 +510,11 @@ class P1Config(Section):
         names = graph.names()
         for name in value:
             if name not in names:
-                fail_at((name,), f"'{name}' is not a robot of the graph ({', '.join(names)})",
-                        value)
+                raise error_at((name,), f"'{name}' is not a robot of the graph "
+                               f"({', '.join(names)})", value)
         for name in names:
             if name not in value:
-                fail_at((name,), f"no formation offset for robot '{name}'", value)
+                raise error_at((name,), f"no formation offset for robot '{name}'", value)
         return value
 
     @field_validator("cases")
@@ -532,7 +524,7 @@ class P1Config(Section):
             raise ValueError("expected a mapping of cases (e.g. C1, C2)")
         for name in value:
             if not name.isidentifier():
-                fail_at((name,), "case names must be identifiers (e.g. C1)", value)
+                raise error_at((name,), "case names must be identifiers (e.g. C1)", value)
         return value
 
     @field_validator("paper")
@@ -542,5 +534,6 @@ class P1Config(Section):
         for tname, table in value.tables().items():
             for case in table:
                 if cases and case not in cases:
-                    fail_at((tname, case), f"unknown case '{case}' ({', '.join(cases)})", value)
+                    raise error_at((tname, case), f"unknown case '{case}' ({', '.join(cases)})",
+                                   value)
         return value

@@ -13,52 +13,15 @@ from dataclasses import replace
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import ValidationError, ValidationInfo, field_validator, model_validator
-from pydantic_core import InitErrorDetails, PydanticCustomError
+from pydantic import ValidationInfo, field_validator, model_validator
 
 from hil.control.formation_p4 import FormationFIS, Tuning
-from hil.schema import Field, Section
+from hil.schema import Field, Section, error_at, missing_at, unknown_at
 from hil.studies.base import RobotSection, setup_of
 from hil.studies.p4_formation.agents import LeaderMotion
 
-Loc = tuple[str | int, ...]
 
-
-def error_at(loc: Loc, message: str, value: Any = None) -> ValidationError:
-    """An error of a validator placed at ``loc`` below the validated field (an entry of a
-    mapping, an item of a list), so that its line and field name the entry itself."""
-    err = PydanticCustomError("p4_config", "{message}", {"message": message})
-    return ValidationError.from_exception_data(
-        "p4", [InitErrorDetails(type=err, loc=loc, input=value)])
-
-
-def missing_at(loc: Loc) -> ValidationError:
-    """'missing required field' for ``loc`` (a key a rule across fields requires)."""
-    return ValidationError.from_exception_data(
-        "p4", [InitErrorDetails(type="missing", loc=loc, input=None)])
-
-
-def unknown_at(loc: Loc) -> ValidationError:
-    """'unknown key' for the key at ``loc`` (a name that must be one of another section's)."""
-    return ValidationError.from_exception_data(
-        "p4", [InitErrorDetails(type="extra_forbidden", loc=loc, input=None)])
-
-
-class P4Section(Section):
-    """A section whose unknown keys are reported before its missing ones (a misspelt key is
-    then named as such, not as the required key it was meant to be)."""
-
-    @model_validator(mode="before")
-    @classmethod
-    def _unknown_first(cls, data: Any) -> Any:
-        if isinstance(data, dict):
-            for key in data:
-                if key not in cls.model_fields:
-                    raise unknown_at((key,))
-        return data
-
-
-class VehicleSection(P4Section):
+class VehicleSection(Section):
     """``vehicle``: the turn-rate-limited vehicle of thesis §3.2 (sim_backends/vehicle.py)."""
 
     r_limit_m: float = Field(20.0, gt=0, description="minimum turn radius: turn rate "
@@ -87,7 +50,7 @@ class P4Robot(RobotSection):
 
 
 # formation -----------------------------------------------------------------------------------
-class Desired(P4Section):
+class Desired(Section):
     """``formation.followers.<name>``: the follower's place in the leader's frame."""
 
     dr_des_m: float = Field(description="desired down-range position DR_des, along the "
@@ -103,7 +66,7 @@ class Desired(P4Section):
         return value
 
 
-class Formation(P4Section):
+class Formation(Section):
     """``formation``: who leads, where each follower belongs, when a follower recomputes."""
 
     leader: str = Field(description="the leader robot (role 'leader')")
@@ -158,7 +121,7 @@ def _range(value: Range | None, error_range: bool = False) -> Range | None:
     return value
 
 
-class TuningSection(P4Section):
+class TuningSection(Section):
     """``tunings.<name>``: Table 11's sets for one V_max (eqs. 17-29; velocity and leader-speed
     sets are our reconstruction of Figs. 40-42)."""
 
@@ -217,7 +180,7 @@ class TuningSection(P4Section):
             elastic_nz_fraction=self.elastic_nz_fraction, resolution=self.resolution)
 
 
-class ControllerSection(P4Section):
+class ControllerSection(Section):
     """``controllers.<name>``: one variant of the fuzzy formation controller."""
 
     elastic: bool = Field(False, description="the elasticity feature (Table 23: DR rules "
@@ -245,7 +208,7 @@ def _angle(value: Any) -> Any:
 _MOTION_KEYS = {"linear": ("vx_m_s", "vy_m_s"), "sine": ("b_m_s", "a_m_s", "omega_rad_s")}
 
 
-class LeaderPath(P4Section):
+class LeaderPath(Section):
     """``cases.<case>.leader``: the leader's start and path (eqs. 33-37)."""
 
     motion: Literal["linear", "sine"] = Field(description="linear: constant velocity "
@@ -291,14 +254,14 @@ class LeaderPath(P4Section):
                             a_m_s=num(self.a_m_s), omega_rad_s=num(self.omega_rad_s))
 
 
-class Start(P4Section):
+class Start(Section):
     """``cases.<case>.followers.<name>``: a follower's start."""
 
     x_m: float = Field(description="start x [m]")
     y_m: float = Field(description="start y [m]")
 
 
-class Case(P4Section):
+class Case(Section):
     """``cases.<case>``: one row of Tables 15/16/18: starts, leader path, tuning."""
 
     description: str = Field("", description="free text, printed with the results")
@@ -319,7 +282,7 @@ class Case(P4Section):
 
 
 # checks and the paper ------------------------------------------------------------------------
-class Checks(P4Section):
+class Checks(Section):
     """``checks``: the claims checked over every run."""
 
     max_pct: float = Field(10.0, gt=0, description="every run's final %e_DR and %e_CR of "
@@ -339,7 +302,7 @@ class Checks(P4Section):
         return value
 
 
-class PaperErrors(P4Section):
+class PaperErrors(Section):
     """``paper.<case>.<follower>``: the published final percent errors."""
 
     dr_pct: float = Field(ge=0, description="published %e_DR = |e_DR|/|DR_des|·100 [%]")
@@ -383,7 +346,7 @@ def _check_case(name: str, case: Case, data: dict[str, Any]) -> None:
                                f"{', '.join(sorted(controllers))}", c)
 
 
-class P4FormationConfig(P4Section):
+class P4FormationConfig(Section):
     """The P4 formation study's top-level sections."""
 
     vehicle: VehicleSection = Field(default_factory=VehicleSection,

@@ -18,7 +18,7 @@ from hil.control.mamdani import DEFUZZ, MF, MF_KINDS, Rule
 from hil.schema import Field
 from hil.studies.base import RobotSection, setup_of
 from hil.studies.p4_formation.config import (
-    P4Section,
+    Section,
     VehicleSection,
     error_at,
     missing_at,
@@ -49,7 +49,7 @@ class SelectionRobot(RobotSection):
         return value
 
 
-class Selection(P4Section):
+class Selection(Section):
     """``selection``: how the metrics and the pick are formed."""
 
     line_of_travel_deg: float = Field(45.0, description="the known direction of the "
@@ -65,7 +65,7 @@ class Selection(P4Section):
         "hold: keep the initial velocity"))
 
 
-class VehicleState(P4Section):
+class VehicleState(Section):
     """``cases.<case>.vehicles.<name>``: a vehicle's start."""
 
     x_m: float = Field(description="position x [m]")
@@ -81,7 +81,7 @@ class VehicleState(P4Section):
         return self
 
 
-class SelectionCase(P4Section):
+class SelectionCase(Section):
     """``cases.<case>``: every vehicle's position and velocity (Tables 4, 6, 9)."""
 
     description: str = Field("", description="free text, printed with the results")
@@ -121,7 +121,7 @@ def _set_spec(name: str, value: Any) -> SetSpec:
     return spec
 
 
-class Variable(P4Section):
+class Variable(Section):
     """A linguistic variable: its universe and sets."""
 
     range: list[float] = Field(description="[lo, hi] of the universe (the input's unit: deg "
@@ -153,7 +153,7 @@ class Variable(P4Section):
                             {k: _set_spec(k, v) for k, v in self.sets.items()})
 
 
-class Inputs(P4Section):
+class Inputs(Section):
     """``fis.<name>.inputs``: the FIS's inputs, in the order its rules name them."""
 
     alpha_deg: Variable | None = Field(None, description="signed α, the heading against the "
@@ -204,7 +204,7 @@ def _rule(i: int, words: list[str], inputs: list[VariableSpec], output: Variable
     return Rule(tuple(when), words[-1])
 
 
-class FISSection(P4Section):
+class FISSection(Section):
     """``fis.<name>``: one leader-capability FIS (AND product, implication min, aggregation
     probor)."""
 
@@ -241,7 +241,7 @@ class FISSection(P4Section):
 Picks = str | list[str]
 
 
-class LeaderSelectionConfig(P4Section):
+class LeaderSelectionConfig(Section):
     """The P4 leader-selection study's top-level sections."""
 
     vehicle: VehicleSection = Field(default_factory=VehicleSection,

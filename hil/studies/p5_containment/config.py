@@ -12,23 +12,15 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Annotated, Any, Literal
 
-from pydantic import ValidationError, ValidationInfo, field_validator, model_validator
-from pydantic_core import InitErrorDetails, PydanticCustomError
+from pydantic import ValidationInfo, field_validator, model_validator
 
 from hil.control.containment_p5 import ContainmentWeights, edge_key, solve_containment_weights
 from hil.control.expr import compile_expression
-from hil.schema import Field, Section
+from hil.schema import Field, Section, error_at
 from hil.studies.base import RobotSection, Setup, setup_of
 
 INITIAL_KEYS = ("x_m", "y_m", "theta_rad", "q1_rad", "q2_rad", "q3_rad")
 MODELS = ("virtual", "pioneer3dx_arm")
-
-
-def error_at(loc: tuple[str | int, ...], message: str, value: Any) -> ValidationError:
-    """An error at ``loc`` below the field being validated (raise it inside a validator)."""
-    detail: InitErrorDetails = {"type": PydanticCustomError("p5_containment", message),
-                                "loc": loc, "input": value}
-    return ValidationError.from_exception_data("p5_containment", [detail])
 
 
 def leaders_of(setup: Setup) -> tuple[str, ...]:
@@ -39,22 +31,6 @@ def leaders_of(setup: Setup) -> tuple[str, ...]:
 def followers_of(setup: Setup) -> tuple[str, ...]:
     """The robots with ``role: follower``, in file order."""
     return tuple(n for n, r in setup.robots.items() if r.role == "follower")
-
-
-class KeysFirst(Section):
-    """A section whose unknown keys are reported before its missing ones, as the hand-written
-    ``check_keys`` did (pydantic validates the fields first: a misspelt required key would
-    come back as 'missing required field' instead of 'unknown key (did you mean ...?)')."""
-
-    @model_validator(mode="before")
-    @classmethod
-    def _unknown_keys_first(cls, data: Any) -> Any:
-        if isinstance(data, Mapping):
-            for key in data:
-                if key not in cls.model_fields:
-                    raise ValidationError.from_exception_data(cls.__name__, [
-                        {"type": "extra_forbidden", "loc": (key,), "input": data[key]}])
-        return data
 
 
 class P5Robot(RobotSection):
@@ -90,7 +66,7 @@ class P5Robot(RobotSection):
         return value
 
 
-class Hull(KeysFirst):
+class Hull(Section):
     """``hull``: the leaders' polygon, corners on a circle around the reference point."""
 
     radius_m: float = Field(gt=0, description="radius of the circle through the corners [m]")
@@ -111,7 +87,7 @@ class Hull(KeysFirst):
         return value
 
 
-class Offset(KeysFirst):
+class Offset(Section):
     """``formation.<follower>``: a follower's desired place relative to the reference point."""
 
     x_m: float = Field(description="desired x offset from the reference point [m]")
@@ -121,7 +97,7 @@ class Offset(KeysFirst):
 Switch = Literal["sigm", "sgn", "none"]
 
 
-class Controller(KeysFirst):
+class Controller(Section):
     """``controllers.<name>``: one containment law (eq. 6); each gives one run."""
 
     alpha_s: float = Field(gt=0, description="α, weight of the velocity differences [s]")
@@ -135,7 +111,7 @@ class Controller(KeysFirst):
                            "the small ball)")
 
 
-class Graph(KeysFirst):
+class Graph(Section):
     """``graph``: the edge set; weights are computed from the desired positions."""
 
     edges: list[str] = Field(description="'LEADER -> FOLLOWER' (directed: leaders only "
@@ -213,7 +189,7 @@ def pin_edges(pins: Mapping[str, float]) -> dict[tuple[str, str], float]:
     return out
 
 
-class Reference(KeysFirst):
+class Reference(Section):
     """``reference``: the point the leaders' square rides on, expressions of t [s]."""
 
     x_m: str | float = Field(description="x of the reference point, an expression of t such "
@@ -229,7 +205,7 @@ class Reference(KeysFirst):
         return value
 
 
-class Arm(KeysFirst):
+class Arm(Section):
     """``arm``: the 3-DOF arm's geometry (§5); all four keys, or none for the paper's arm."""
 
     a_m: float = Field(ge=0, description="platform centre to the arm's base [m] (paper: 0.2)")
@@ -245,7 +221,7 @@ def _paper_arm() -> Arm:
 Positive = Annotated[float, Field(gt=0)]
 
 
-class Kinematics(KeysFirst):
+class Kinematics(Section):
     """``kinematics``: the pseudo-inverse kinematic controller (our choices)."""
 
     weights: list[Positive] = Field(
@@ -263,7 +239,7 @@ class Kinematics(KeysFirst):
                                  "measured: v_ref = v_i + u_i dt")
 
 
-class Dynamics(KeysFirst):
+class Dynamics(Section):
     """``dynamics``: the platform's model and eq. 15's dynamic compensation."""
 
     theta: list[float] = Field(
@@ -287,7 +263,7 @@ class Dynamics(KeysFirst):
         return value
 
 
-class Start(KeysFirst):
+class Start(Section):
     """``start``: random follower starts drawn from the seed (heading uniform in [−π, π))."""
 
     centre_m: list[float] = Field(default_factory=lambda: [4.0, 0.0], min_length=2,
@@ -309,7 +285,7 @@ class Start(KeysFirst):
         return self
 
 
-class Metrics(KeysFirst):
+class Metrics(Section):
     """``metrics``: the 'last part' of a run and the checks' tolerances."""
 
     last_fraction: float = Field(0.5, gt=0, le=1, description="the last part: this fraction "
@@ -326,7 +302,7 @@ class Metrics(KeysFirst):
                                 "TV(sgn) (total variation of u, ω per follower per second)")
 
 
-class Plots(KeysFirst):
+class Plots(Section):
     """``plots``: the figures' options."""
 
     snapshots_s: list[float] = Field(default_factory=list, description="times of the hull "
@@ -361,7 +337,7 @@ def solve_weights(graph: Graph, positions: Mapping[str, tuple[float, float]],
                                      tol_m=graph.tolerance_m)
 
 
-class P5Config(KeysFirst):
+class P5Config(Section):
     """P5's top-level sections (field order matters: ``graph`` is solved with ``hull`` and
     ``formation`` already validated)."""
 
