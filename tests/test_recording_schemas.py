@@ -189,3 +189,26 @@ def test_a_recording_cut_between_periods_still_opens(tmp_path):
     assert len(messages["/poses"]) == 5
     assert Counter(len(poses_xy(d)) for _, d in messages["/poses"]) == {2: 5}
     rec.close()
+
+
+def _layout_topics(layout: dict) -> set[str]:
+    topics: set[str] = set()
+    for panel in layout["configById"].values():
+        topics.update(t for t in panel.get("topics", {}) if t.startswith("/"))
+        mode = panel.get("imageMode", {})
+        topics.update(t for t in (mode.get("imageTopic"), mode.get("calibrationTopic")) if t)
+        topics.update(mode.get("annotations", {}))
+        topics.update(p["value"].split(".", 1)[0] for p in panel.get("paths", []))
+        topics.update(t.split(".", 1)[0] for t in (panel.get("topicToRender"),
+                                                   panel.get("topicPath")) if t)
+    return topics
+
+
+def test_the_layout_names_channels_the_recording_has(camera_run):
+    import json
+
+    folder, _ = camera_run
+    schemas, _ = _read(folder / "recording.mcap")
+    layout = json.loads((ROOT / "docs" / "foxglove_layout.json").read_text())
+    missing = _layout_topics(layout) - set(schemas)
+    assert not missing, missing
