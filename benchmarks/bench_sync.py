@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
+import sys
 import threading
 
 import can
@@ -116,7 +118,12 @@ def main() -> None:
     ap.add_argument("--wall-s", type=float, default=3.0, help="seconds per segment")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds")
     ap.add_argument("--load", type=int, default=1, help="busy Python threads beside the loop")
+    ap.add_argument("--switch-interval-ms", type=float, default=0.0,
+                    help="sys.setswitchinterval for the run (0: Python's default, 5 ms): with busy "
+                         "threads a waiting thread gets the interpreter only this often")
     args = ap.parse_args()
+    if args.switch_interval_ms > 0:
+        sys.setswitchinterval(args.switch_interval_ms / 1000.0)
     stop = threading.Event()
     loaders = [threading.Thread(target=_load, args=(stop,), daemon=True)
                for _ in range(args.load)]
@@ -144,7 +151,8 @@ def main() -> None:
     emit("bench_sync", ["SYNC source", "periods", "p50_ms", "p99_ms", "p99.9_ms", "max_ms",
                         "pct_off_by_1ms", "p99_vs_plain", "stopped_segments"], rows,
          {"period_ms": PERIOD_S * 1e3, "wall_s": args.wall_s, "rounds": args.rounds,
-          "load_threads": args.load,
+          "load_threads": args.load, "switch_interval_ms": sys.getswitchinterval() * 1e3,
+          "load_average": os.getloadavg()[0],
           "note": "periods between SYNC frames seen by a sniffer on the same virtual channel, "
                   "while a 5 ms WallClock control loop runs the arm; segments interleaved"})
 
