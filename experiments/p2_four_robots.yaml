@@ -65,10 +65,35 @@ controllers:
     coupling: relative
     collision_avoidance: {enabled: true, L: 0.1, influence_m: 0.15, safety_distance_m: 0.1,
                           position_estimate: extrapolated, fresh_samples_only: true}
+  uncoupled:            # the negative control: K_ij = A_ij = 0, each robot on its own line
+    coupling: relative
+    collision_avoidance: {enabled: true, L: 0.1, influence_m: 0.15, safety_distance_m: 0.1,
+                          position_estimate: extrapolated, fresh_samples_only: true}
+
+# The agreement test: every case also runs as <case>+bias, a constant bias b_i added to each
+# robot's input along B on (x, y) [u units] (a per-robot actuator offset; simulated plant).
+# Isolated robots then settle apart, at −(A_ii + B K_ii)⁻¹ B b_i; the check is that the
+# coupling brings the error states together (final disagreement ≤ metrics.agreement_ratio
+# of the isolated robots'), and the uncoupled control must fail it.
+disturbance:
+  bias:
+    R1: [0.02, -0.01]
+    R2: [-0.02, 0.01]
+    R3: [0.01, 0.02]
+    R4: [-0.01, -0.02]
+
+# The delay certificate (per case, printed and reconstructed model): radius of the sampled
+# delay system at τ, the largest stable τ (scan to max_delay_s), the Jensen LK-LMI.
+certificate:
+  printed_coupling: absolute   # eq. 1 / Theorem 1 read literally
+  max_delay_s: 3.0
 
 metrics:
   threshold_m: 0.01
   window_s: 2.0
+  tau_s: 1.0              # the paper's τ: the bus must deliver it
+  agreement_ratio: 0.9    # our choice (see the report: the measured ratios are in the checks)
+  delay_effect_min: 0.01
 
 plots:
   snapshots_s: [0, 5, 10, 15, 20, 30]   # Fig. 13 shows the first 15 s

@@ -1,7 +1,7 @@
 # Paper P2 — Sheng & Pan, "Distributed control for consensus of networked multi-agent robotic
 # systems with time delays", Int. J. Information and Systems Sciences 5(2) (seed 001,
 # papers.md §P2). Three robots, closed chain (Fig. 4a, §4.1.1) and open chain (Fig. 4b, §4.1.2).
-# Runs: every case × controller (closed_chain-delayed_consensus, open_chain-delayed_consensus).
+# Runs: every case × controller (delayed_consensus, uncoupled), nominal and biased (<case>+bias).
 #
 # The delay τ = 1 s is delivered by the BUS (`bus.links.default.delay_s`): an agent receives each
 # neighbour's state 1 s after it was published; before the first delayed sample is due it holds
@@ -90,6 +90,9 @@ cases:
 #   position_estimate: extrapolated → p_j = p_j(t − τ) + age·v_j(t − τ) from the delivered
 #   position and velocity; delayed → the delivered p_j(t − τ) as is (a neighbour moving 0.5 m/s
 #   is then seen 0.5 m behind, and the repulsion pushes a robot into the real neighbour).
+#   Measured minimum distances of delayed_consensus (closed/open; 4 robots full/ring/open):
+#   extrapolated 0.180/0.179 m, 0.169/0.170/0.196 m; delayed 0.179/0.170 m, 0.169/0.170/0.132 m
+#   (d_s = 0.1 m: both pass; extrapolation misjudges a neighbour that turned within τ).
 #   fresh_samples_only: true → a neighbour enters the repulsion only in a period that brought a
 #   new sample of it. Before the first delayed sample is due the bus holds the neighbour's first
 #   sample (constant initial history): that is where it STARTED. With false, in the 4-robot
@@ -97,12 +100,35 @@ cases:
 #   and passes R3 at 0.058 m (open chain 0.082 m; the same with influence 0.12-0.18 m and
 #   either estimate) — closer than without any repulsion (0.170 / 0.196 m). Measured, not tuned:
 #   see the report.
-# Controllers: delayed_consensus; no_collision_avoidance (an ablation: the same without u_ca).
+# Controllers: delayed_consensus; no_collision_avoidance (an ablation: the same without u_ca);
+# uncoupled (the negative control: K_ij = A_ij = 0 on every link, u_ca kept).
 controllers:
   delayed_consensus:
     coupling: relative
     collision_avoidance: {enabled: true, L: 0.1, influence_m: 0.15, safety_distance_m: 0.1,
                           position_estimate: extrapolated, fresh_samples_only: true}
+  uncoupled:            # the negative control: K_ij = A_ij = 0, each robot on its own line
+    coupling: relative
+    collision_avoidance: {enabled: true, L: 0.1, influence_m: 0.15, safety_distance_m: 0.1,
+                          position_estimate: extrapolated, fresh_samples_only: true}
+
+# The agreement test: every case also runs as <case>+bias, a constant bias b_i added to each
+# robot's input along B on (x, y) [u units] (a per-robot actuator offset; simulated plant).
+# Isolated robots then settle apart, at −(A_ii + B K_ii)⁻¹ B b_i; the check is that the
+# coupling brings the error states together (final disagreement ≤ metrics.agreement_ratio
+# of the isolated robots'), and the uncoupled control must fail it.
+disturbance:
+  bias:
+    R1: [0.02, -0.01]
+    R2: [-0.02, 0.01]
+    R3: [0.01, 0.02]
+
+# The delay certificate (per case, printed and reconstructed model): radius of the sampled
+# delay system at τ, the largest stable τ (scan to max_delay_s), the Jensen LK-LMI.
+certificate:
+  printed_B: [0.0, 1.0]       # the paper's B (this file uses [1, 0])
+  printed_coupling: absolute   # eq. 1 / Theorem 1 read literally
+  max_delay_s: 3.0
 
 # Consensus: max_i,axis |x_i1| (the offsets from the references) below threshold_m for good;
 # time_to_consensus_s is the first time after which it stays below. Velocity spread: the largest
@@ -110,6 +136,9 @@ controllers:
 metrics:
   threshold_m: 0.01
   window_s: 2.0
+  tau_s: 1.0              # the paper's τ: the bus must deliver it
+  agreement_ratio: 0.9    # our choice (see the report: the measured ratios are in the checks)
+  delay_effect_min: 0.01
 
 plots:
   snapshots_s: [0, 4, 8, 12, 16, 20]    # Fig. 6 shows the group every 4 s

@@ -32,8 +32,9 @@ def variant(tmp_path: Path, old: str, new: str, name: str = "p2_variant.yaml") -
 
 def test_runs_cases_and_matrices():
     exp = load_experiment(EXP3)
-    assert [r.label for r in exp.study.runs()] == ["closed_chain-delayed_consensus",
-                                                   "open_chain-delayed_consensus"]
+    assert [r.label for r in exp.study.runs()] == [
+        f"{case}{bias}-{ctrl}" for bias in ("", "+bias") for case in ("closed_chain", "open_chain")
+        for ctrl in ("delayed_consensus", "uncoupled")]
     assert exp.study.paper_values(RunSpec("closed_chain", "delayed_consensus")) == {}
     open_chain = exp.study.cases["open_chain"]
     assert open_chain.neighbours == {"R1": ("R2", "R3"), "R2": ("R1",), "R3": ("R1",)}
@@ -205,7 +206,8 @@ def test_no_controller(tmp_path):
     p = tmp_path / "p2_no_ctrl.yaml"
     p.write_text(text[:start] + "controllers: {}\n" + text[text.index("\n# Consensus:"):])
     expect_error(p, line_of(p.read_text(), "controllers: {}"), "controllers",
-                 r"expected a mapping of controllers \(delayed_consensus, no_collision_avoidance\)")
+                 r"expected a mapping of controllers \(delayed_consensus, "
+                 r"no_collision_avoidance, uncoupled\)")
 
 
 def test_no_case(tmp_path):
@@ -273,8 +275,8 @@ def test_neighbour_tick_seen_is_k_minus_tau(delayed_and_undelayed):
 
 def test_delay_changes_the_result(delayed_and_undelayed):
     base, tau1, tau0 = delayed_and_undelayed
-    m1 = {r["case"]: r["metrics"] for r in tau1["runs"]}
-    m0 = {r["case"]: r["metrics"] for r in tau0["runs"]}
+    m1 = {r["case"]: r["metrics"] for r in tau1["runs"] if r["controller"] == "delayed_consensus"}
+    m0 = {r["case"]: r["metrics"] for r in tau0["runs"] if r["controller"] == "delayed_consensus"}
     for case in ("closed_chain", "open_chain"):
         assert m1[case]["neighbour_age_max_s"] == pytest.approx(1.0)
         assert m0[case]["neighbour_age_max_s"] == 0.0
@@ -289,6 +291,8 @@ def test_every_case_converges_above_the_safety_distance(delayed_and_undelayed):
     assert tau1["status"] == "completed"
     for run in tau1["runs"]:
         m = run["metrics"]
+        if run["case"].endswith("+bias"):
+            continue
         assert m["consensus_reached"] == 1.0 and m["final_error_m"] < 0.01
         assert 0 < m["time_to_consensus_s"] < 40
         assert m["min_distance_m"] > 0.1
@@ -308,16 +312,22 @@ def cli_runs(tmp_path_factory):
 
 def test_cli_runs_both_files_and_every_check_passes(cli_runs):
     base, codes = cli_runs
-    assert codes == {"three": 0, "four": 0}
+    # the 4-robot open chain fails the agreement check (its coupling increases the disagreement
+    # a per-robot bias leaves: ratio 1.27); every other check of both files passes
+    assert codes["three"] == 0
+    failed = [c["name"] for c in json.loads((base / "four" / "summary.json").read_text())
+              ["checks"] if not c["passed"]]
+    assert failed == ["open_chain: the error states agree under a per-robot bias (coupling)"]
     for name, cases in (("three", {"closed_chain", "open_chain"}),
                         ("four", {"full_closed_chain", "closed_chain", "open_chain"})):
         summary = json.loads((base / name / "summary.json").read_text())
         assert summary["status"] == "completed"
-        assert {r["case"] for r in summary["runs"]} == cases
-        assert all(c["passed"] for c in summary["checks"]), summary["checks"]
+        assert {r["case"] for r in summary["runs"]} == cases | {c + "+bias" for c in cases}
+        assert all(c["passed"] for c in summary["checks"] if "open_chain: the error states agree"
+                   not in c["name"] or name == "three"), summary["checks"]
         names = " ".join(c["name"] for c in summary["checks"])
         assert "consensus" in names and "safety distance" in names and "collision" in names
-        assert len(list((base / name).glob("p2_*.png"))) == len(cases)
+        assert len(list((base / name).glob("p2_*.png"))) == 4 * len(cases)
 
 
 def test_same_seed_same_tables(cli_runs, delayed_and_undelayed):

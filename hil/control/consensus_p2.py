@@ -20,7 +20,7 @@ Reconstruction (papers.md §P2; eq. 2 was lost in the extraction; see experiment
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -122,6 +122,25 @@ def closed_loop_matrices(A_ii: ArrayLike, gains: AgentGains, form: CouplingForm 
         else:
             M_ij[nb.name] = C
     return np.asarray(M_ii), M_ij
+
+
+def network_matrices(A_ii: Mapping[str, ArrayLike], gains: Mapping[str, AgentGains],
+                     form: CouplingForm = "relative") -> tuple[Array, Array, Array]:
+    """The whole group's per-axis closed loop ẋ = A0 x + A1 x(t − τ) without repulsion, and the
+    plant's own part A_p = diag(A_ii) (hil/control/delay_certificate.py); robots in the order
+    of ``gains``, two states each."""
+    names = list(gains)
+    n = 2 * len(names)
+    A0, A1, Ap = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    for i, name in enumerate(names):
+        own = slice(2 * i, 2 * i + 2)
+        M_ii, M_ij = closed_loop_matrices(A_ii[name], gains[name], form)
+        A0[own, own] = M_ii
+        Ap[own, own] = np.asarray(A_ii[name], dtype=float)
+        for j_name, M in M_ij.items():
+            j = names.index(j_name)
+            A1[own, 2 * j:2 * j + 2] += M
+    return A0, A1, Ap
 
 
 def min_pairwise_distance_m(positions: ArrayLike) -> float:

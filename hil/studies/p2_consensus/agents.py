@@ -22,7 +22,7 @@ from hil.control.consensus_p2 import (
     repulsion,
 )
 from hil.studies.base import AgentLogic, State
-from hil.studies.p2_consensus.config import Controller
+from hil.studies.p2_consensus.config import Controller, UncoupledController
 
 #: The error state's keys per axis (x1 [m], x2 [m/s]) in a published state.
 ERR_KEYS = (("ex_m", "ex2_m_s"), ("ey_m", "ey2_m_s"))
@@ -41,12 +41,22 @@ class ControllerSpec:
     safety_distance_m: float = 0.1
     position_estimate: str = "extrapolated"   # or "delayed"
     fresh_only: bool = True
+    coupled: bool = True                      # False: K_ij = A_ij = 0 (the negative control)
 
     @classmethod
     def from_section(cls, name: str, section: Controller) -> ControllerSpec:
         ca = section.collision_avoidance
         return cls(name, section.coupling, ca.enabled, RepulsionParams(ca.L, ca.influence_m),
-                   ca.safety_distance_m, ca.position_estimate, ca.fresh_samples_only)
+                   ca.safety_distance_m, ca.position_estimate, ca.fresh_samples_only,
+                   coupled=not isinstance(section, UncoupledController))
+
+    def gains(self, gains: AgentGains) -> AgentGains:
+        """The gains this controller applies: the case's, or with K_ij = A_ij = 0."""
+        if self.coupled:
+            return gains
+        zero = tuple(NeighbourGains(nb.name, np.zeros((2, 2)), np.zeros(2))
+                     for nb in gains.neighbours)
+        return AgentGains(gains.K_ii, gains.B, zero)
 
 
 def _error_state(state: State) -> np.ndarray:

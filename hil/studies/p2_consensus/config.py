@@ -442,7 +442,14 @@ class NoCAController(Controller):
         default_factory=NoCollisionAvoidance, description="its d_s is still the claim checked")
 
 
-ControllerName = Literal["delayed_consensus", "no_collision_avoidance"]
+class UncoupledController(Controller):
+    """``controllers.uncoupled``: the negative control, K_ij = A_ij = 0 on every link.
+
+    Each robot runs K_ii x_i + u_ca on its own line (it still hears its neighbours, for the
+    repulsion and the sample ages); every check that rests on the coupling must fail for it."""
+
+
+ControllerName = Literal["delayed_consensus", "no_collision_avoidance", "uncoupled"]
 
 
 class Controllers(Section):
@@ -451,6 +458,8 @@ class Controllers(Section):
     delayed_consensus: Controller | None = Field(None, description="eq. 2 with u_ca")
     no_collision_avoidance: NoCAController | None = Field(
         None, description="eq. 2 without u_ca (an ablation)")
+    uncoupled: UncoupledController | None = Field(
+        None, description="K_ij = A_ij = 0: each robot on its own line (the negative control)")
     _order: tuple[ControllerName, ...] = PrivateAttr(default=())
 
     @model_validator(mode="wrap")
@@ -460,7 +469,7 @@ class Controllers(Section):
         given = [n for n in data if getattr(section, str(n), None) is not None]
         if not given:
             raise ValueError("expected a mapping of controllers (delayed_consensus, "
-                             "no_collision_avoidance)")
+                             "no_collision_avoidance, uncoupled)")
         section._order = tuple(given)
         return section
 
@@ -483,6 +492,53 @@ class Metrics(Section):
                                         "collision (an e-puck's diameter) [m]")
     velocity_tolerance_m_s: float = Field(0.01, gt=0, description="common velocity: the "
                                           "final velocity spread below it [m/s]")
+    tau_s: float = Field(1.0, ge=0, description="the paper's τ: the bus must deliver the "
+                         "neighbours' states this late [s]")
+    agreement_ratio: float = Field(0.9, gt=0, description="agreement under the bias: the final "
+                                   "disagreement below this fraction of the isolated robots' "
+                                   "[unitless]")
+    delay_effect_min: float = Field(0.01, gt=0, description="τ changes the control: eq. 2 on "
+                                    "τ-old samples differs from eq. 2 on current states by at "
+                                    "least this at some tick [u units]")
+
+
+class Disturbance(Section):
+    """``disturbance``: the agreement test. Every case also runs with a constant bias added to
+    each robot's input along B (a per-robot actuator offset; simulated plant only), under every
+    controller: the run ``<case>+bias-<controller>``. Isolated robots settle at
+    x̄_i = −(A_ii + B K_ii)⁻¹ B b_i, apart; only the coupling can bring them together."""
+
+    bias: dict[str, Annotated[Vec2, Entry]] = Field(
+        description="ROBOT: [b_x, b_y], the bias on the x and y axes [u units]; robots not "
+        "named get none")
+
+    @field_validator("bias", mode="before")
+    @classmethod
+    def _robots(cls, value: Any, info: ValidationInfo) -> Any:
+        if not isinstance(value, dict):
+            return value
+        robots = setup_of(info).robots
+        return {k: _Rejected(p) if (p := _not_a_robot(k, robots) or _vector_problem(v)) else v
+                for k, v in value.items()}
+
+
+class Certificate(Section):
+    """``certificate``: per case, the sampled delay system's spectral radius at τ, the largest
+    stable τ and the Jensen Lyapunov–Krasovskii LMI (hil/control/delay_certificate.py), for the
+    model as printed and as reconstructed (this file's B and coupling)."""
+
+    printed_B: Vec2 | None = Field(  # noqa: N815 (the paper's B)
+        None, description="B as the paper prints it, when the file deviates (null: model.B) "
+        "[unitless]")
+    printed_coupling: CouplingForm = Field("absolute", description="the printed closed loop's "
+                                           "coupling (eq. 1 literally: absolute)")
+    max_delay_s: float = Field(3.0, gt=0, description="the largest τ scanned for the stable "
+                               "range [s]")
+
+    @field_validator("printed_B", mode="before")
+    @classmethod
+    def _two(cls, value: Any) -> Any:
+        return value if value is None else _shaped(value, False)
 
 
 class Plots(Section):
@@ -500,6 +556,10 @@ class P2Config(Section):
     cases: dict[str, Annotated[Case, Entry]] = Field(
         description="the cases, by name (identifiers, e.g. closed_chain)")
     controllers: Controllers = Field(description="the controllers run on every case")
+    disturbance: Disturbance | None = Field(None, description="the per-robot bias of the "
+                                            "agreement test (null: no biased runs)")
+    certificate: Certificate = Field(default_factory=Certificate,
+                                     description="the delay-stability certificate's settings")
     metrics: Metrics = Field(default_factory=Metrics, description="the metrics' thresholds")
     plots: Plots = Field(default_factory=Plots, description="the figures' settings")
 

@@ -4,7 +4,8 @@ the recorded tables, and the paper's claims checked over every run."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -117,4 +118,64 @@ def consensus_checks(results: list[RunResult], cases: Sequence[str], ctrl: str, 
             checks.append(Check(f"{case}: {ctrl} ran", False, "no completed run"))
             continue
         checks.extend(_case_checks(case, r.metrics, m, ds, tau_s, period_s))
+    return checks
+
+
+def _delay_check(case: str, met: dict[str, float], m: Metrics, negative: bool) -> Check:
+    res, eff = met.get("eq2_residual", math.nan), met.get("delay_effect_max_abs_u", math.nan)
+    changes = bool(res < 1e-9 and eff >= m.delay_effect_min)
+    detail = (f"the recorded u, w are eq. 2 (written out from the file's matrices) on the "
+              f"neighbour samples used (largest residual "
+              f"{res:.2g}); on the neighbours' current states (τ = 0) eq. 2 would differ by up to "
+              f"{eff:.3g} (threshold {m.delay_effect_min:g})")
+    if negative:
+        return Check(f"{case}: negative control: τ does not change the uncoupled command",
+                     not changes, detail)
+    return Check(f"{case}: τ changes the command (eq. 2 on τ-old samples)", changes, detail)
+
+
+def _agreement_check(case: str, met: dict[str, float], m: Metrics, negative: bool) -> Check:
+    ratio = met.get("agreement_ratio", math.nan)
+    agrees = bool(ratio <= m.agreement_ratio)
+    final = met.get("disagreement_final_m", math.nan)
+    iso = met.get("disagreement_isolated_m", math.nan)
+    detail = (f"under the per-robot bias the error states end {final:.3g} m apart; isolated "
+              f"robots {iso:.3g} m (ratio {ratio:.3f}, at most {m.agreement_ratio:g} to agree)")
+    if negative:
+        return Check(f"{case}: negative control: uncoupled robots do not agree under the bias",
+                     not agrees, detail)
+    return Check(f"{case}: the error states agree under a per-robot bias (coupling)", agrees,
+                 detail)
+
+
+def coupling_checks(results: list[RunResult], cases: Sequence[str], ctrl: str, m: Metrics,
+                    bias_suffix: str, negative: str = "uncoupled") -> list[Check]:
+    """What the coupling and the delay do: τ changes ``ctrl``'s command, and its robots agree
+    under the bias; the uncoupled negative control (when run) fails both."""
+    by = {(r.spec.case, r.spec.controller): r.metrics for r in results}
+    checks: list[Check] = []
+    for case in cases:
+        for name, neg in ((ctrl, False), (negative, True)):
+            if neg and not any(c == negative for _, c in by):
+                continue
+            if (case, name) in by:
+                checks.append(_delay_check(case, by[(case, name)], m, neg))
+            if (case + bias_suffix, name) in by:
+                checks.append(_agreement_check(case, by[(case + bias_suffix, name)], m, neg))
+            elif any(k[0].endswith(bias_suffix) for k in by):
+                checks.append(Check(f"{case}{bias_suffix}: {name} ran", False, "no completed run"))
+    return checks
+
+
+def certificate_checks(certs: Mapping[str, Mapping[str, Any]], tau_s: float, scan_s: float) \
+        -> list[Check]:
+    """Per case: the reconstructed model certified stable at τ (radius < 1 and LK-LMI feasible);
+    the printed model's certificate beside it."""
+    checks: list[Check] = []
+    for case, c in certs.items():
+        rec, pr = c["reconstructed"], c["printed"]
+        checks.append(Check(
+            f"{case}: the reconstructed model is certified stable at τ = {tau_s:g} s",
+            bool(rec.stable and rec.lmi_feasible),
+            f"reconstructed: {rec.text(scan_s)}; printed: {pr.text(scan_s)}"))
     return checks
