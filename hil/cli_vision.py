@@ -16,6 +16,12 @@ from hil.errors import HilError
 
 
 def register(subparsers: Any) -> None:
+    _register_calibrate(subparsers)
+    _register_printables(subparsers)
+    _register_track(subparsers)
+
+
+def _register_calibrate(subparsers: Any) -> None:
     cal = subparsers.add_parser("calibrate", help="camera intrinsics or the table frame")
     csub = cal.add_subparsers(dest="calibrate_what", metavar="WHAT")
     cal.set_defaults(func=lambda a: (cal.print_help(), 2)[1])
@@ -48,6 +54,8 @@ def register(subparsers: Any) -> None:
                          "ARENA.table.yaml)")
     ar.set_defaults(func=_cmd_arena)
 
+
+def _register_printables(subparsers: Any) -> None:
     mk = subparsers.add_parser("markers", help="printable sheet of robot and corner markers")
     mk.add_argument("--arena", help="print the arena's corner and robot markers")
     mk.add_argument("--dictionary", default="DICT_4X4_50")
@@ -72,6 +80,8 @@ def register(subparsers: Any) -> None:
     bd.add_argument("-o", "--output", default="board.pdf", help="vector PDF (a PNG preview beside)")
     bd.set_defaults(func=_cmd_board)
 
+
+def _register_track(subparsers: Any) -> None:
     tr = subparsers.add_parser("track", help="track the robots' markers in a camera or file")
     tr.add_argument("source", help="camera index, /dev/videoN, video file, image or folder")
     tr.add_argument("--arena", required=True)

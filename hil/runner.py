@@ -351,7 +351,6 @@ class Runner:
         rng = np.random.default_rng([self.seed, zlib.crc32(spec.case.encode())])
         world: World | None = exp.study.build_world(spec, rng) if sim else None
         agents = exp.study.agents(spec)
-        prefix = f"hil/{self.run_id}/{spec.label}"
         meta = {"experiment": exp.name, "case": spec.case, "controller": spec.controller,
                 "backend": opts.backend, "seed": self.seed, "period_s": exp.period_s}
         recorder = RunRecorder(folder, spec, meta, live=opts.live, experiment=exp)
@@ -359,17 +358,7 @@ class Runner:
         devices: dict[str, Device] = {}  # filled as they open: a failure stops those open
         with ExitStack() as stack:
             stack.callback(recorder.close)
-            bus = stack.enter_context(RunBus(prefix, opts.endpoints))
-            bus.on_stop(lambda msg: self.interrupt.set(str(msg.get("by", "hil stop")),
-                                                       msg.get("t_unix_s")))
-            for path in control_file.write(opts.out, self.run_id, prefix,
-                                           bus.control_endpoints()):
-                stack.callback(path.unlink, missing_ok=True)
-            peer = bus.peer_endpoints()
-            tap = _Tap(peer, prefix, bus.check)
-            stack.callback(tap.close)
-            ports = self._open_ports(stack, agents, peer, prefix)
-            self._join(bus, tap, agents, ports)
+            bus, tap, ports = self._open_bus(stack, f"hil/{self.run_id}/{spec.label}", agents)
             # devices last in, first out: they are stopped and closed before the bus goes
             self._open_devices(stack, devices, clock, world)
             check_commands(agents, devices)
@@ -378,34 +367,63 @@ class Runner:
                                         self._pose_context(self.pose, world, devices))
             pose.open()
             stack.callback(pose.close)
-            try:
-                self.interrupt.in_loop = True
-                self._loop(spec, clock, world, agents, ports, devices, pose, bus, tap,
-                           recorder, outcome)
-            except SafetyStop as exc:
-                outcome.status, outcome.detail = "failed", f"safety stop: {exc}"
-                self._stop_robots(devices, bus, f"safety stop: {exc}")
-                self._event(bus, "", self._tick, clock.now(), "safety_stop", str(exc))
-            except (HilError, DeviceError, BusTimeoutError) as exc:
-                outcome.status, outcome.detail = "failed", str(exc)
-                self._stop_robots(devices, bus, f"error: {exc}")
-                self._event(bus, "", self._tick, clock.now(), "error", str(exc))
-            finally:
-                self.interrupt.in_loop = False
-                self._stop_robots(devices, bus, "end of the run")
-                self._write_link_stats(folder, devices, bus, clock)
-                tap.wait_all(self._sent, timeout_s=2.0)  # the last events reach the tap
-                for kind, msg in tap.drain():
-                    recorder.record(kind, msg)
-                recorder.flush()
-            outcome.missed_deadlines = clock.missed_deadlines
-            outcome.safety = self.safety.counts
+            self._drive(spec, clock, world, agents, ports, devices, pose, bus, tap, recorder,
+                        outcome)
         outcome.wall_time_s = time.perf_counter() - wall0
+        return self._score(spec, folder, outcome)
+
+    def _open_bus(self, stack: ExitStack, prefix: str, agents: list[AgentLogic]) -> tuple[
+            RunBus, _Tap, dict[str, AgentPort]]:
+        """The run's bus (stop requests heard, its control file written), the recorder's tap
+        and the agents' ports, joined."""
+        bus = stack.enter_context(RunBus(prefix, self.opts.endpoints))
+        bus.on_stop(lambda msg: self.interrupt.set(str(msg.get("by", "hil stop")),
+                                                   msg.get("t_unix_s")))
+        for path in control_file.write(self.opts.out, self.run_id, prefix,
+                                       bus.control_endpoints()):
+            stack.callback(path.unlink, missing_ok=True)
+        peer = bus.peer_endpoints()
+        tap = _Tap(peer, prefix, bus.check)
+        stack.callback(tap.close)
+        ports = self._open_ports(stack, agents, peer, prefix)
+        self._join(bus, tap, agents, ports)
+        return bus, tap, ports
+
+    def _drive(self, spec: RunSpec, clock: Clock, world: World | None,
+               agents: list[AgentLogic], ports: Mapping[str, AgentPort],
+               devices: Mapping[str, Device], pose: Any, bus: RunBus, tap: _Tap,
+               recorder: RunRecorder, outcome: RunOutcome) -> None:
+        """The loop; whatever ends it, every robot is stopped and everything is recorded."""
+        try:
+            self.interrupt.in_loop = True
+            self._loop(spec, clock, world, agents, ports, devices, pose, bus, tap, recorder,
+                       outcome)
+        except SafetyStop as exc:
+            outcome.status, outcome.detail = "failed", f"safety stop: {exc}"
+            self._stop_robots(devices, bus, f"safety stop: {exc}")
+            self._event(bus, "", self._tick, clock.now(), "safety_stop", str(exc))
+        except (HilError, DeviceError, BusTimeoutError) as exc:
+            outcome.status, outcome.detail = "failed", str(exc)
+            self._stop_robots(devices, bus, f"error: {exc}")
+            self._event(bus, "", self._tick, clock.now(), "error", str(exc))
+        finally:
+            self.interrupt.in_loop = False
+            self._stop_robots(devices, bus, "end of the run")
+            self._write_link_stats(outcome.folder, devices, bus, clock)
+            tap.wait_all(self._sent, timeout_s=2.0)  # the last events reach the tap
+            for kind, msg in tap.drain():
+                recorder.record(kind, msg)
+            recorder.flush()
+        outcome.missed_deadlines = clock.missed_deadlines
+        outcome.safety = self.safety.counts
+
+    def _score(self, spec: RunSpec, folder: Path, outcome: RunOutcome) -> RunOutcome:
+        """The verifier's findings and the paper's metrics, from the recorded tables."""
         data = read_run(folder, spec)
         outcome.verifier = verify(data, self.limits)
         if data.states:
-            outcome.metrics = exp.study.metrics(data)
-        outcome.paper = exp.study.paper_values(spec)
+            outcome.metrics = self.exp.study.metrics(data)
+        outcome.paper = self.exp.study.paper_values(spec)
         return outcome
 
     def _open_ports(self, stack: ExitStack, agents: list[AgentLogic], peer: BusEndpoints,
@@ -458,11 +476,11 @@ class Runner:
     def _loop(self, spec: RunSpec, clock: Clock, world: World | None, agents: list[AgentLogic],
               ports: Mapping[str, AgentPort], devices: Mapping[str, Device], pose: Any,
               bus: RunBus, tap: _Tap, recorder: RunRecorder, outcome: RunOutcome) -> None:
-        exp, dt = self.exp, self.exp.period_s
+        dt = self.exp.period_s
         lockstep = clock.lockstep
         wait_s = self.opts.lockstep_timeout_s if lockstep else 0.5 * dt
         prev: dict[str, dict[str, float]] = {}
-        ticks = exp.ticks
+        ticks = self.exp.ticks
         bar = _progress(ticks + 1, self.opts.progress, spec.label)
         seq = 0
         stats_every = max(1, int(round(1.0 / dt)))
@@ -471,27 +489,13 @@ class Runner:
                 t = clock.now() if not lockstep else k * dt
                 self._tick, self._t = k, t
                 self._faults_at(k, t, devices, bus)
-                reading = self.faults.reading(t, pose.read(t))
-                for name in exp.robots:
-                    r = reading.get(name)
-                    if r is None:
-                        if name not in prev:
-                            raise HilError(f"robot {name} was not seen by the pose source at "
-                                           f"t = {t:.3f} s")
-                        r = {**prev[name], "stale": 1.0}
-                    state = exp.study.state_from_reading(name, r, prev.get(name), dt)
-                    prev[name] = state
-                    self._put(bus, "state", name, {"robot": name, "tick": k, "t_s": t, **state})
+                self._publish_states(k, t, self.faults.reading(t, pose.read(t)), prev, bus)
                 if k < ticks:
                     self._agents_step(k, t, agents, ports, devices, bus, wait_s, lockstep, prev)
                     seq = self._device_events(k, t, devices, bus, seq)
                     self._bus_rejections(k, t, ports, tap, bus)
                     if k % stats_every == 0:
-                        for name, dev in devices.items():
-                            stats = dev.link_stats()
-                            if stats:
-                                self._put(bus, "link_stats", name,
-                                          {"robot": name, "tick": k, "t_s": t, **stats})
+                        self._link_stats(k, t, devices, bus)
                 expected = {kind: n for (kind, tick), n in self._sent.items() if tick == k}
                 ok = tap.wait_counts(k, expected, wait_s if lockstep else dt)
                 if not ok and lockstep:
@@ -504,12 +508,7 @@ class Runner:
                     self.on_tick(spec, k)
                 if self.interrupt.flag.is_set():
                     outcome.status = "interrupted"
-                    cause = self.interrupt.cause or "the user"
-                    self._stop_robots(devices, bus, f"interrupted by {cause}")
-                    sent = self.interrupt.requested_unix_s
-                    latency = {} if not isinstance(sent, float) else \
-                        {"latency_s": round(time.time() - sent, 4)}
-                    self._event(bus, "", k, t, "interrupted", f"stopped by {cause}", **latency)
+                    self._interrupted(k, t, devices, bus)
                     return
                 if k == ticks:
                     break
@@ -520,6 +519,38 @@ class Runner:
                                 f"tick {k + 1} started late at {clock.now():.4f} s")
         finally:
             bar.close()
+
+    def _publish_states(self, k: int, t: float, reading: Mapping[str, Mapping[str, float]],
+                        prev: dict[str, dict[str, float]], bus: RunBus) -> None:
+        """Each robot's state of tick ``k`` on the bus; a robot the pose source did not see
+        keeps its last state, marked stale."""
+        for name in self.exp.robots:
+            r = reading.get(name)
+            if r is None:
+                if name not in prev:
+                    raise HilError(f"robot {name} was not seen by the pose source at "
+                                   f"t = {t:.3f} s")
+                r = {**prev[name], "stale": 1.0}
+            state = self.exp.study.state_from_reading(name, r, prev.get(name),
+                                                      self.exp.period_s)
+            prev[name] = state
+            self._put(bus, "state", name, {"robot": name, "tick": k, "t_s": t, **state})
+
+    def _link_stats(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus) -> None:
+        for name, dev in devices.items():
+            stats = dev.link_stats()
+            if stats:
+                self._put(bus, "link_stats", name, {"robot": name, "tick": k, "t_s": t, **stats})
+
+    def _interrupted(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus) -> None:
+        """A signal or ``hil stop``: every robot stopped, the stop recorded with its cause (and,
+        for a remote stop, how long after it was sent)."""
+        cause = self.interrupt.cause or "the user"
+        self._stop_robots(devices, bus, f"interrupted by {cause}")
+        sent = self.interrupt.requested_unix_s
+        latency = {} if not isinstance(sent, float) else \
+            {"latency_s": round(time.time() - sent, 4)}
+        self._event(bus, "", k, t, "interrupted", f"stopped by {cause}", **latency)
 
     def _agents_step(self, k: int, t: float, agents: list[AgentLogic],
                      ports: Mapping[str, AgentPort], devices: Mapping[str, Device], bus: RunBus,
