@@ -14,6 +14,8 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from hil.report import _num
 
 REPORT = "report.html"
@@ -138,9 +140,12 @@ def report_html(folder: Path, summary: Mapping[str, Any]) -> str:
     resolved = folder / "experiment.resolved.yaml"
     text = resolved.read_text(encoding="utf-8") if resolved.exists() else "(not found)"
     description = ""
-    for line in text.splitlines():
-        if line.startswith("description:"):
-            description = line.split(":", 1)[1].strip().strip(">").strip()
+    try:
+        doc = yaml.safe_load(text)
+        if isinstance(doc, dict) and isinstance(doc.get("description"), str):
+            description = doc["description"].strip()
+    except yaml.YAMLError:
+        pass
     title = f"{summary.get('experiment', folder.name)}"
     head = (f"<h1>{_e(title)}</h1><p class=\"meta\">{_status(summary.get('status', '?'))} · "
             f"backend {_e(summary.get('backend', '?'))} · seed {_e(summary.get('seed', '?'))}"
