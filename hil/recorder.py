@@ -239,5 +239,14 @@ def read_table(path: Path) -> dict[str, dict[str, np.ndarray]]:
 
 
 def read_run(folder: Path, spec: RunSpec) -> RunData:
-    return RunData(spec=spec, states=read_table(folder / "states.csv"),
-                   commands=read_table(folder / "commands.csv"), folder=folder)
+    """A run's tables for scoring. ``commands`` holds what the controllers asked: the stop rows
+    the runner sent (``stop`` = 1 in commands.csv) are left out, as their column."""
+    commands = read_table(folder / "commands.csv")
+    for robot, cols in commands.items():
+        stop = cols.pop("stop", None)
+        cols.pop("stop_sent", None)
+        if stop is not None:
+            keep = ~(stop == 1.0)
+            commands[robot] = {k: v[keep] for k, v in cols.items()}
+    return RunData(spec=spec, states=read_table(folder / "states.csv"), commands=commands,
+                   folder=folder)
