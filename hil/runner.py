@@ -367,6 +367,7 @@ class Runner:
                                         self._pose_context(self.pose, world, devices))
             pose.open()
             stack.callback(pose.close)
+            recorder.watch_camera(pose)  # camera frames and detections on /camera/*, if any
             self._drive(spec, clock, world, agents, ports, devices, pose, bus, tap, recorder,
                         outcome)
         outcome.wall_time_s = time.perf_counter() - wall0
