@@ -32,14 +32,18 @@ def summaries(tmp_path_factory):
     files = main_command_experiments()
 
     def run(path: str) -> subprocess.CompletedProcess[str]:
+        # one experiment per command: its folder is --out itself
         return subprocess.run([sys.executable, "-m", "hil.cli", "run", str(ROOT / path),
-                               "--backend", "sim", "--no-plots", "--out", str(out)],
+                               "--backend", "sim", "--no-plots", "--out",
+                               str(out / Path(path).stem)],
                               capture_output=True, text=True, timeout=900, cwd=ROOT)
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         procs = list(pool.map(run, files))
     for path, proc in zip(files, procs, strict=True):
-        assert proc.returncode == 0, f"{path}: {proc.stderr[-2000:]}"
+        # exit 1 exactly when a stored check is a failing one (an honest failure kept)
+        want = 0 if all(GOLDEN[Path(path).stem]["checks"].values()) else 1
+        assert proc.returncode == want, f"{path}: {proc.stderr[-2000:]}"
     return {d.name: json.loads((d / "summary.json").read_text())
             for d in out.iterdir() if (d / "summary.json").exists()}
 
