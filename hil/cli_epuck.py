@@ -7,6 +7,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 from types import FrameType
 
 from drivers.epuck import EPuckRobot
@@ -43,6 +44,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                     help="with --wifi: one answer per command instead of the radio's stream")
     ep.add_argument("--wifi-loop-s", type=float, default=0.010, metavar="S",
                     help="with --wifi: period of the radio's loop [s] (firmware: 0.010)")
+    ep.add_argument("--robots", metavar="NAMES",
+                    help="name the fakes as an experiment's robots, e.g. F1,F2,F3,L (sets "
+                         "--count)")
+    ep.add_argument("--lab-out", type=Path, metavar="LAB.yaml",
+                    help="once every fake answers, write a lab file naming them (pose source: "
+                         "odometry), for hil run --backend hardware --lab LAB.yaml")
     ep.set_defaults(func=cmd_fake_epuck)
 
     probe = subparsers.add_parser(
@@ -60,7 +67,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
 MAX_FAKES = 64
 
 
+def write_lab(path: Path, names: list[str], urls: list[str]) -> None:
+    """A lab file naming each fake as a robot, poses from odometry (no camera needed)."""
+    text = ("# written by hil fake epuck: the fakes it serves, as a lab\n"
+            "pose_source: {kind: odometry}\nrobots:\n" +
+            "".join(f"  {n}: {{device: '{u}'}}\n" for n, u in zip(names, urls, strict=True)))
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)  # whole or not at all: a script may wait for the file to appear
+
+
+def _names(args: argparse.Namespace) -> list[str]:
+    if args.robots is None:
+        return [f"{args.model}-{i}" for i in range(args.count)]
+    names = [n.strip() for n in args.robots.split(",") if n.strip()]
+    if not names or len(set(names)) != len(names) or not all(n.isidentifier() for n in names):
+        raise HilError(f"fake epuck: --robots must be distinct names (letters, digits, _), "
+                       f"got '{args.robots}'")
+    args.count = len(names)
+    return names
+
+
 def cmd_fake_epuck(args: argparse.Namespace) -> int:
+    names = _names(args)
     if not 1 <= args.count <= MAX_FAKES:
         raise HilError(f"fake epuck: --count must be 1 to {MAX_FAKES}, got {args.count}")
     if args.tcp is not None and args.tcp != 0 and not (
@@ -82,8 +111,8 @@ def cmd_fake_epuck(args: argparse.Namespace) -> int:
     old_int = signal.signal(signal.SIGINT, _on_signal)
     old_term = signal.signal(signal.SIGTERM, _on_signal)
     try:
-        for i in range(args.count):
-            name = f"{args.model}-{i}"
+        urls: list[str] = []
+        for i, name in enumerate(names):
             plant = DiffDrive(geometry_for_model(args.model))
             port = 0 if args.tcp in (None, 0) else args.tcp + i
             fake = FakeEPuck(plant, model=args.model,
@@ -100,6 +129,9 @@ def cmd_fake_epuck(args: argparse.Namespace) -> int:
             where = fake.pty_path if fake.transport == "pty" else f"127.0.0.1:{fake.port}"
             url = (f"epuck://{fake.pty_path}" if fake.transport == "pty" else fake.url)
             print(f"{name} {where} {url}", flush=True)
+            urls.append(url)
+        if args.lab_out is not None:
+            write_lab(args.lab_out, names, urls)
         while not stop.wait(0.2):
             pass
         return 0
