@@ -97,6 +97,10 @@ class DeviceStringError(DeviceOpenError, ValueError):
     """A bad device string (also a ValueError, as the factory's callers expect)."""
 
 
+class _SdoAbortError(DeviceOperationError):
+    """The drive answered an SDO with an abort (e.g. 0x06020000: the object does not exist)."""
+
+
 # options ------------------------------------------------------------------------------------------
 def _pair_of(raw: str, conv: Callable[[str], Any]) -> tuple[Any, Any]:
     parts = [p.strip() for p in raw.split(",") if p.strip()]
@@ -274,9 +278,10 @@ class TapBus(can.BusABC):
 
 class _SyncTimer:
     """SYNC every ``period_s`` from a thread on absolute deadlines (CiA 301 SYNC producer) for
-    interfaces without their own periodic timer. A slot missed by more than a period is skipped,
-    not caught up: no bursts of SYNC after a stall (python-can's thread-based periodic send sends
-    the missed frames back to back)."""
+    interfaces without their own periodic timer. One late slot is sent at once (a thread that
+    waits for the interpreter is often about a period late); slots missed beyond that are
+    skipped, not caught up: no burst of SYNC after a stall (python-can's thread-based periodic
+    send sends all the missed frames back to back)."""
 
     def __init__(self, network: canopen.Network, period_s: float) -> None:
         self.network, self.period_s = network, period_s
@@ -294,8 +299,8 @@ class _SyncTimer:
                 log.warning("SYNC: %s", exc)
             due += self.period_s
             late = time.perf_counter() - due
-            if late > 0:
-                missed = int(late // self.period_s) + 1
+            if late > self.period_s:     # more than one slot behind: drop the missed ones
+                missed = int(late // self.period_s)
                 self.skipped += missed
                 due += missed * self.period_s
 
@@ -364,6 +369,7 @@ class Cia402Card(MotionCard):
     TIMEOUT_SWITCH_STATE_SINGLE = 0.4
     TIMEOUT_BOOT = 2.0
     TIMEOUT_QUICK_STOP = 0.2            # wait for a quick stop to show in the statusword
+    SDO_TIMEOUT = 1.0                   # per SDO response (canopen's default 0.3 s)
     POLL_S = 0.001                      # pause between polls (paces SYNC in exchange mode)
 
     def __init__(self, name: str, opts: Cia402Options, *, bus_kwargs: dict[str, Any],
@@ -436,6 +442,7 @@ class Cia402Card(MotionCard):
             else:
                 odict = c.cia402_object_dictionary(nid)
             node = canopen.RemoteNode(nid, odict)
+            node.sdo.RESPONSE_TIMEOUT = self.SDO_TIMEOUT
             net.add_node(node)
             ax = _Axis(node)
             node.nmt.add_heartbeat_callback(self._heartbeat_callback(ax))
@@ -480,29 +487,43 @@ class Cia402Card(MotionCard):
             raise
 
     # SDO helpers (raw: work whether or not the object is in the node's dictionary) ----------------
+    def _sdo_error(self, ax: _Axis, what: str, exc: Exception) -> DeviceOperationError:
+        if isinstance(exc, canopen.SdoAbortedError):
+            return _SdoAbortError(self.name, f"node {ax.nid}: {what} failed: {exc}")
+        if isinstance(exc, canopen.SdoCommunicationError):
+            return DeviceTimeoutError(self.name, f"node {ax.nid}: {what} failed: {exc}")
+        return DeviceOperationError(self.name, f"node {ax.nid}: {what} failed: {exc}")
+
     def _sdo_read(self, ax: _Axis, index: int, sub: int = 0, fmt: str = "<I") -> int:
-        """:raises DeviceOperationError: the drive aborts or does not answer."""
+        """:raises DeviceOperationError: the drive aborts (the object is missing …).
+        :raises DeviceTimeoutError: the drive does not answer within SDO_TIMEOUT."""
         try:
             data = ax.node.sdo.upload(index, sub)
             size = struct.calcsize(fmt)
             return int(struct.unpack(fmt, bytes(data[:size]).ljust(size, b"\0"))[0])
         except Exception as exc:
-            raise DeviceOperationError(self.name, f"node {ax.nid}: SDO read 0x{index:04X}:{sub} "
-                                                  f"failed: {exc}") from None
+            raise self._sdo_error(ax, f"SDO read 0x{index:04X}:{sub}", exc) from None
 
-    def _sdo_try(self, ax: _Axis, index: int, sub: int = 0, fmt: str = "<I") -> int | None:
+    def _sdo_try(self, ax: _Axis, index: int, sub: int = 0, fmt: str = "<I", *,
+                 any_failure: bool = False) -> int | None:
+        """The value, or None when the drive refuses (SDO abort: the object does not exist);
+        a drive that does not answer still raises, unless ``any_failure``."""
         try:
             return self._sdo_read(ax, index, sub, fmt)
-        except DeviceOperationError:
+        except _SdoAbortError:
             return None
+        except DeviceOperationError:
+            if any_failure:
+                return None
+            raise
 
     def _sdo_write(self, ax: _Axis, index: int, value: int, sub: int = 0, fmt: str = "<I") -> None:
-        """:raises DeviceOperationError: the drive aborts or does not answer."""
+        """:raises DeviceOperationError: the drive aborts.
+        :raises DeviceTimeoutError: the drive does not answer within SDO_TIMEOUT."""
         try:
             ax.node.sdo.download(index, sub, struct.pack(fmt, value))
         except Exception as exc:
-            raise DeviceOperationError(self.name, f"node {ax.nid}: SDO write 0x{index:04X}:{sub} "
-                                                  f"= {value} failed: {exc}") from None
+            raise self._sdo_error(ax, f"SDO write 0x{index:04X}:{sub} = {value}", exc) from None
 
     def _refuse(self, ax: _Axis, what: str) -> DeviceOpenError:
         return DeviceOpenError(self.name, f"node {ax.nid}: {what}")
@@ -1140,24 +1161,29 @@ class Cia402Card(MotionCard):
         out = []
         for ax in self.axes:
             info: dict[str, Any] = {"node": ax.nid}
-            dtype = self._sdo_try(ax, c.DEVICE_TYPE)
+            dtype = self._sdo_try(ax, c.DEVICE_TYPE, any_failure=True)
             info["answers"] = dtype is not None
             info["device_type"] = None if dtype is None else f"0x{dtype:08X}"
-            hb_ms = self._sdo_try(ax, c.PRODUCER_HEARTBEAT_TIME, fmt="<H")
+            if dtype is None:      # no SDO answer: do not wait out every other object
+                info["nmt"] = ax.node.nmt.state if ax.last_heartbeat is not None \
+                    else "no heartbeat heard"
+                out.append(info)
+                continue
+            hb_ms = self._sdo_try(ax, c.PRODUCER_HEARTBEAT_TIME, fmt="<H", any_failure=True)
             info["nmt"] = ax.node.nmt.state if ax.last_heartbeat is not None else \
                 f"unknown (no heartbeat heard; 0x1017 = {hb_ms})"
             for key, sub in (("vendor_id", 1), ("product_code", 2), ("revision", 3),
                              ("serial", 4)):
-                v = self._sdo_try(ax, c.IDENTITY, sub)
+                v = self._sdo_try(ax, c.IDENTITY, sub, any_failure=True)
                 info[key] = None if v is None else f"0x{v:08X}"
-            sw = self._sdo_try(ax, c.STATUSWORD, fmt="<H")
+            sw = self._sdo_try(ax, c.STATUSWORD, fmt="<H", any_failure=True)
             info["statusword"] = None if sw is None else f"0x{sw:04X}"
             info["state"] = None if sw is None else state_of(sw)
-            er = self._sdo_try(ax, c.ERROR_REGISTER, fmt="<B")
+            er = self._sdo_try(ax, c.ERROR_REGISTER, fmt="<B", any_failure=True)
             info["error_register"] = None if er is None else f"0x{er:02X}"
-            ec = self._sdo_try(ax, c.ERROR_CODE, fmt="<H")
+            ec = self._sdo_try(ax, c.ERROR_CODE, fmt="<H", any_failure=True)
             info["error_code"] = None if ec is None else f"0x{ec:04X}"
-            mode = self._sdo_try(ax, c.MODES_OF_OPERATION_DISPLAY, fmt="<b")
+            mode = self._sdo_try(ax, c.MODES_OF_OPERATION_DISPLAY, fmt="<b", any_failure=True)
             info["mode"] = None if mode is None else c.OperationMode.CODE2NAME.get(mode, mode)
             out.append(info)
         return out

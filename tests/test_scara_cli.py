@@ -30,3 +30,20 @@ def test_arm_needs_one_scara_robot(tmp_path, capsys):
     lab.write_text('robots:\n  a: {device: "epuck+fake://"}\n')
     assert main(["arm", "status", str(lab)]) != 0
     assert "0 scara+ robots (none); name one with --robot" in capsys.readouterr().err
+
+
+def test_probe_names_a_node_that_does_not_answer(capsys, monkeypatch):
+    from drivers.scara_canopen import Cia402Card
+    from drivers.scara_drive_sim import DriveRack
+    from sim_backends.scara import ScaraPlant
+
+    monkeypatch.setattr(Cia402Card, "SDO_TIMEOUT", 0.05)
+    rack = DriveRack("probe-missing", ScaraPlant(), [1])          # node 9 is not on the bus
+    rack.start()
+    try:
+        assert main(["probe", "scara+canopen://virtual/probe-missing?nodes=1,9",
+                     "--timeout", "0.1"]) == 1
+    finally:
+        rack.stop()
+    out = capsys.readouterr().out
+    assert "node 9: no SDO answer" in out and "node 1: device type 0x00020192" in out
