@@ -362,6 +362,27 @@ class Rejections:
 Guard = Callable[[str, bytes, bytes | None], str | None]
 
 
+def vet(src: str, payload: bytes, key_expr: str, why: str | None) -> tuple[
+        Message | None, str | None, str]:
+    """A received sample checked once (signature verdict ``why`` from the guard), decoded:
+    (message, why it is refused, event kind of the refusal)."""
+    if why is not None:
+        return None, why, "bus_unknown_publisher"
+    try:  # decode on the Zenoh thread: cheap and keeps the lock short
+        msg = decode(payload)
+        if not isinstance(msg, dict):
+            raise ValueError("not a JSON object")
+        tick = msg.get("tick", -1)
+        if isinstance(tick, bool) or not isinstance(tick, int):
+            raise ValueError(f"tick {tick!r} is not an integer")
+        msg["tick"] = tick
+        if not msg.get("hello"):
+            float(msg["t_s"])
+    except (ValueError, KeyError, TypeError) as exc:
+        return None, f"{key_expr or src}: bad sample ({str(exc)[:80]})", "bus_bad_sample"
+    return msg, None, ""
+
+
 class Inbox:
     """Samples of one kind (state or aux) from several sources, through their link schedules.
 
@@ -384,42 +405,35 @@ class Inbox:
     def on_sample(self, src: str, payload: bytes, key_expr: str = "",
                   attachment: bytes | None = None) -> None:
         why = self._guard(key_expr, payload, attachment) if self._guard is not None else None
-        msg: Message | None = None
-        tick = -1
-        if why is None:
-            try:  # decode on the Zenoh thread: cheap and keeps the lock short
-                msg = decode(payload)
-                if not isinstance(msg, dict):
-                    raise ValueError("not a JSON object")
-                tick = msg.get("tick", -1)
-                if isinstance(tick, bool) or not isinstance(tick, int):
-                    raise ValueError(f"tick {tick!r} is not an integer")
-                if not msg.get("hello"):
-                    float(msg["t_s"])
-            except (ValueError, KeyError, TypeError) as exc:
-                why = f"{key_expr or src}: bad sample ({str(exc)[:80]})"
-                kind = "bus_bad_sample"
-        else:
-            kind = "bus_unknown_publisher"
+        msg, why, kind = vet(src, payload, key_expr, why)
+        self.take(src, msg, why, kind)
+
+    def take(self, src: str, msg: Message | None, why: str | None, kind: str) -> None:
+        """A vetted sample (``vet``): rejected with ``why``, a hello, held, or scheduled."""
         with self._cond:
             if why is not None or msg is None:
                 self.rejections.add(kind, why or "")
             elif msg.get("hello"):
                 self._hello.add(src)  # join handshake, not a sample
-            elif tick > self._window + 1:
-                self.rejections.add("bus_tick_window", f"{src}: tick {tick} is ahead of the "
-                                    f"run's clock (tick {self._window + 1} at most)")
-            elif tick == self._window + 1:
-                held = self._held[src]
-                if len(held) >= MAX_HELD_PER_SOURCE:
-                    self.rejections.add("bus_tick_window",
-                                        f"{src}: more than {MAX_HELD_PER_SOURCE} samples "
-                                        f"of tick {tick} before the run reached it")
-                else:
-                    held.append(msg)
             else:
-                self.schedules[src].push(msg)
+                self._window_take(src, msg)
             self._cond.notify_all()
+
+    def _window_take(self, src: str, msg: Message) -> None:
+        tick = msg["tick"]
+        if tick > self._window + 1:
+            self.rejections.add("bus_tick_window", f"{src}: tick {tick} is ahead of the "
+                                f"run's clock (tick {self._window + 1} at most)")
+        elif tick == self._window + 1:
+            held = self._held[src]
+            if len(held) >= MAX_HELD_PER_SOURCE:
+                self.rejections.add("bus_tick_window",
+                                    f"{src}: more than {MAX_HELD_PER_SOURCE} samples "
+                                    f"of tick {tick} before the run reached it")
+            else:
+                held.append(msg)
+        else:
+            self.schedules[src].push(msg)
 
     def joined(self) -> bool:
         """True once a hello from every source arrived (its subscription is live)."""
@@ -566,17 +580,77 @@ class RunBus:
         self.close()
 
 
-class AgentPort:
-    """One agent's bus connection: its own session, subscribed only to the robots it reads.
+class AgentSession:
+    """The Zenoh session of every agent in one process (one login: the ACL's agent user).
 
-    With the run's credentials it logs in as ``agent_<robot>``, signs its aux samples, and keeps
-    only samples signed by their publisher and within the clock's tick window; the others are
-    counted in ``rejected`` and returned once by ``drain_rejections()``.
+    One subscriber per key read by any of its agents: a sample is checked (signature) and
+    decoded once, then each reading port's inbox takes its own copy. Each port keeps its own
+    link schedules, its own tick window and signs its aux samples as ``agent_<robot>``. The
+    process holds one session whatever the number of agents, so its descriptors and memory
+    grow with the keys, not with the square of the sessions.
+    """
+
+    def __init__(self, endpoints: BusEndpoints, prefix: str) -> None:
+        self.prefix = prefix.rstrip("/")
+        self.endpoints = endpoints.for_user("agent_session") if endpoints.auth else endpoints
+        self._readers: dict[str, tuple[tuple[Inbox, str], ...]] = {}
+        self._subs: list[Any] = []
+        self._lock = threading.Lock()
+        self._closed = False
+        self.session = zenoh.open(zenoh_config(self.endpoints))
+
+    def read(self, kind: str, src: str, inbox: Inbox) -> None:
+        """Deliver ``<prefix>/<kind>/<src>`` to ``inbox`` (as source ``src``)."""
+        key = f"{self.prefix}/{kind}/{src}"
+        with self._lock:
+            readers = self._readers.get(key)
+            self._readers[key] = (*(readers or ()), (inbox, src))
+            if readers is None:
+                self._subs.append(self.session.declare_subscriber(key, self._fan_out(key)))
+
+    def _fan_out(self, key: str) -> Callable[[zenoh.Sample], None]:
+        def callback(sample: zenoh.Sample) -> None:
+            payload, attachment = sample.payload.to_bytes(), _attachment(sample)
+            key_expr = str(sample.key_expr)
+            why = check_sample(self.endpoints, self.prefix, key_expr, payload, attachment)
+            msg, why, kind = vet(key_expr, payload, key_expr, why)
+            for inbox, src in self._readers.get(key, ()):
+                inbox.take(src, None if msg is None else dict(msg), why, kind)
+        return callback
+
+    def publisher(self, key: str) -> Any:
+        return self.session.declare_publisher(key,
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        for sub in self._subs:
+            sub.undeclare()
+        self.session.close()
+
+    def __enter__(self) -> AgentSession:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class AgentPort:
+    """One agent's bus connection, subscribed only to the robots it reads.
+
+    Ports of one process share an ``AgentSession`` (``session=``); without one the port opens
+    its own (an agent alone in its process). With the run's credentials it signs its aux
+    samples as ``agent_<robot>``, and keeps only samples signed by their publisher and within
+    the clock's tick window; the others are counted in ``rejected`` and returned once by
+    ``drain_rejections()``.
     """
 
     def __init__(self, robot: str, endpoints: BusEndpoints, prefix: str, *,
                  state_inputs: Iterable[str], aux_inputs: Iterable[str] = (),
-                 links: Mapping[str, Mapping[str, float]] | None = None, seed: int = 0) -> None:
+                 links: Mapping[str, Mapping[str, float]] | None = None, seed: int = 0,
+                 session: AgentSession | None = None) -> None:
         self.robot = robot
         self.prefix = prefix.rstrip("/")
         self.endpoints = endpoints.for_user(f"agent_{robot}")
@@ -584,32 +658,32 @@ class AgentPort:
         self._rejections = Rejections()
         lock = threading.Lock()  # one lock for both inboxes: rejections are shared
 
-        def guard(key_expr: str, payload: bytes, attachment: bytes | None) -> str | None:
-            return check_sample(self.endpoints, self.prefix, key_expr, payload, attachment)
-
         def schedules(srcs: Iterable[str]) -> dict[str, LinkSchedule]:
             return {s: LinkSchedule(s, robot, seed=seed, **dict(links.get(s, {})))
                     for s in srcs}
 
-        self.states = Inbox(schedules(state_inputs), guard=guard, rejections=self._rejections,
-                            lock=lock)
+        self.states = Inbox(schedules(state_inputs), rejections=self._rejections, lock=lock)
         # aux messages belong to the same tick: they take the link's drop but no delay
         self.aux = Inbox({s: LinkSchedule(s, robot, seed=seed) for s in aux_inputs},
-                         guard=guard, rejections=self._rejections, lock=lock)
+                         rejections=self._rejections, lock=lock)
         self._lock = lock
-        self.session = zenoh.open(zenoh_config(self.endpoints))
-        self._subs: list[Any] = []
+        self._own = session is None
+        self.shared = session if session is not None else AgentSession(endpoints, prefix)
         try:
             for kind, inbox in (("state", self.states), ("aux", self.aux)):
                 for src in inbox.schedules:
-                    self._subs.append(self.session.declare_subscriber(
-                        f"{self.prefix}/{kind}/{src}", _bind(inbox, src)))
+                    self.shared.read(kind, src, inbox)
             self._aux_key = f"{self.prefix}/aux/{robot}"
-            self._pub_aux = self.session.declare_publisher(
-                self._aux_key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._pub_aux = self.shared.publisher(self._aux_key)
         except BaseException:
-            self.session.close()
+            if self._own:
+                self.shared.close()
             raise
+
+    @property
+    def session(self) -> Any:
+        """The Zenoh session this port uses (shared with the process's other agents)."""
+        return self.shared.session
 
     @property
     def rejected(self) -> dict[str, int]:
@@ -627,22 +701,14 @@ class AgentPort:
         self._pub_aux.put(payload, attachment=self.endpoints.sign(self._aux_key, payload))
 
     def close(self) -> None:
-        for sub in self._subs:
-            sub.undeclare()
         self._pub_aux.undeclare()
-        self.session.close()
+        if self._own:
+            self.shared.close()
 
 
 def _attachment(sample: zenoh.Sample) -> bytes | None:
     att = sample.attachment
     return None if att is None else att.to_bytes()
-
-
-def _bind(inbox: Inbox, src: str) -> Any:
-    def callback(sample: zenoh.Sample) -> None:
-        inbox.on_sample(src, sample.payload.to_bytes(), str(sample.key_expr),
-                        _attachment(sample))
-    return callback
 
 
 class BusTimeoutError(HilError):

@@ -1,7 +1,8 @@
 """Injected clocks: the scheduler asks ``now()`` and ``sleep_until(deadline)``.
 
 ``SimClock`` jumps to each deadline at once (lockstep, as fast as the machine allows);
-``WallClock`` keeps absolute deadlines on the monotonic clock (no drift) and counts misses.
+``WallClock`` keeps absolute deadlines on the monotonic clock (no drift) and counts misses;
+its time 0 is set by ``start()`` when the loop is ready.
 """
 
 from __future__ import annotations
@@ -19,6 +20,11 @@ class Clock(ABC):
 
     def __init__(self) -> None:
         self.missed_deadlines = 0
+
+    def start(self) -> None:
+        """Time 0 is now: called once the loop is ready (bus joined, devices and pose source
+        open), so set-up does not count against the first deadlines."""
+        return None
 
     @abstractmethod
     def now(self) -> float:
@@ -58,6 +64,9 @@ class WallClock(Clock):
         super().__init__()
         self._t0 = time.monotonic()
         self._tol = miss_tolerance_s
+
+    def start(self) -> None:
+        self._t0 = time.monotonic()
 
     def now(self) -> float:
         return time.monotonic() - self._t0

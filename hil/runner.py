@@ -31,8 +31,17 @@ from drivers.base import Device
 from drivers.errors import DeviceError, SafetyStop
 from drivers.factory import open_device
 from hil import control_file
-from hil.bus import AgentPort, BusEndpoints, BusTimeoutError, RunBus, decode, zenoh_config
+from hil.bus import (
+    AgentPort,
+    AgentSession,
+    BusEndpoints,
+    BusTimeoutError,
+    RunBus,
+    decode,
+    zenoh_config,
+)
 from hil.clock import Clock, SimClock, WallClock
+from hil.device_io import DeviceIO
 from hil.errors import ConfigError, HilError
 from hil.experiment import Experiment
 from hil.faults import DEVICE_FAULTS, FaultPlan, FaultSection
@@ -226,6 +235,7 @@ class Runner:
         self.run_id = f"{exp.name}-{uuid.uuid4().hex[:8]}"
         self.on_tick: Callable[[RunSpec, int], None] | None = None
         self._sent: dict[tuple[str, int], int] = {}
+        self._io: DeviceIO | None = None  # the loop's device I/O threads
 
     def _pose_context(self, pose: PoseSpec, world: World | None = None,
                       devices: Mapping[str, Device] | None = None) -> PoseContext:
@@ -395,8 +405,10 @@ class Runner:
                devices: Mapping[str, Device], pose: Any, bus: RunBus, tap: _Tap,
                recorder: RunRecorder, outcome: RunOutcome) -> None:
         """The loop; whatever ends it, every robot is stopped and everything is recorded."""
+        self._io = DeviceIO(devices)
         try:
             self.interrupt.in_loop = True
+            clock.start()  # time 0 once bus, devices and pose source are ready
             self._loop(spec, clock, world, agents, ports, devices, pose, bus, tap, recorder,
                        outcome)
         except SafetyStop as exc:
@@ -409,6 +421,8 @@ class Runner:
             self._event(bus, "", self._tick, clock.now(), "error", str(exc))
         finally:
             self.interrupt.in_loop = False
+            self._io.close()
+            self._io = None
             self._stop_robots(devices, bus, "end of the run")
             self._write_link_stats(outcome.folder, devices, bus, clock)
             tap.wait_all(self._sent, timeout_s=2.0)  # the last events reach the tap
@@ -429,13 +443,17 @@ class Runner:
 
     def _open_ports(self, stack: ExitStack, agents: list[AgentLogic], peer: BusEndpoints,
                     prefix: str) -> dict[str, AgentPort]:
-        """Each agent's bus port, subscribed to its inputs through its links' schedules."""
+        """Each agent's bus port, subscribed to its inputs through its links' schedules; the
+        agents of this process share one Zenoh session (closed after their ports)."""
         ports: dict[str, AgentPort] = {}
+        shared = AgentSession(peer, prefix)
+        stack.callback(shared.close)
         for agent in agents:
             links = {src: asdict(self.exp.link(src, agent.robot))
                      for src in agent.state_inputs if src != agent.robot}
             port = AgentPort(agent.robot, peer, prefix, state_inputs=agent.state_inputs,
-                             aux_inputs=agent.aux_inputs, links=links, seed=self.seed)
+                             aux_inputs=agent.aux_inputs, links=links, seed=self.seed,
+                             session=shared)
             stack.callback(port.close)
             ports[agent.robot] = port
         return ports
@@ -558,45 +576,64 @@ class Runner:
                      wait_s: float, lockstep: bool,
                      states_now: Mapping[str, Mapping[str, float]]) -> None:
         received: dict[str, dict[str, Any]] = {}
+        late_own: set[str] = set()
+        lacking: dict[str, list[str]] = {}
         for agent in agents:  # phase 1: local terms of coupled controllers
             port = ports[agent.robot]
             late = port.states.wait_tick(k, wait_s)
             if late and lockstep:
                 raise BusTimeoutError(f"bus: {agent.robot} did not receive tick {k} from "
                                       f"{', '.join(late)}")
+            states = self.faults.delivered(t, agent.robot, port.states.delivered(t))
             if late:
                 self._event(bus, agent.robot, k, t, "late_state", ", ".join(late))
-            states = self.faults.delivered(t, agent.robot, port.states.delivered(t))
+                states = _stale_marked(states, late)
+                if agent.robot in late:
+                    late_own.add(agent.robot)
+                lacking[agent.robot] = [s for s in late if s not in states]
             received[agent.robot] = states
-            if agent.robot in self._dead:
+            if agent.robot in self._dead or lacking.get(agent.robot):
                 continue
             pre = agent.pre(t, states)
             if pre is not None:
                 port.publish_aux({"robot": agent.robot, "tick": k, "t_s": t, **pre})
                 self._sent[("aux", k)] = self._sent.get(("aux", k), 0) + 1
-        for agent in agents:  # phase 2: commands
-            port = ports[agent.robot]
-            aux: dict[str, dict[str, Any]] = {}
-            if agent.robot in self._dead:  # a killed agent commands nothing: its robot stops
-                device = devices.get(agent.robot)
-                zeros = dict.fromkeys(device.required_command_keys() if device else (), 0.0)
-                self._command(agent, k, t, {**zeros, "agent_dead": 1.0}, device, bus,
-                              states_now)
-                continue
-            if agent.aux_inputs:
-                late = port.aux.wait_tick(k, wait_s, ignore=self._dead)
-                if late and lockstep:
-                    raise BusTimeoutError(f"bus: {agent.robot} did not receive aux of tick {k} "
-                                          f"from {', '.join(late)}")
-                aux = {s: m for s, m in port.aux.delivered(t).items() if m.get("tick") == k}
-            cmd = agent.command(t, received[agent.robot], aux)
-            self._command(agent, k, t, cmd, devices.get(agent.robot), bus, states_now)
+        jobs = [self._command(agent, k, t, self._ask(agent, k, t, ports, devices,
+                                                     received[agent.robot], wait_s, lockstep,
+                                                     lacking.get(agent.robot, [])),
+                              devices.get(agent.robot), bus,
+                              _own_stale(states_now, agent.robot) if agent.robot in late_own
+                              else states_now)
+                for agent in agents]  # phase 2: commands, then every device at once
+        self._apply(jobs, devices, bus)
+
+    def _ask(self, agent: AgentLogic, k: int, t: float, ports: Mapping[str, AgentPort],
+             devices: Mapping[str, Device], states: dict[str, Any], wait_s: float,
+             lockstep: bool, missing: list[str]) -> dict[str, float]:
+        """The agent's command of tick ``k``: zeros for a killed agent (its robot stops) or one
+        whose first sample of a robot it reads is late (``no_state``: nothing to hold yet)."""
+        device = devices.get(agent.robot)
+        zeros = dict.fromkeys(device.required_command_keys() if device else (), 0.0)
+        if agent.robot in self._dead:
+            return {**zeros, "agent_dead": 1.0}
+        if missing:
+            return {**zeros, "no_state": float(len(missing))}
+        port = ports[agent.robot]
+        aux: dict[str, dict[str, Any]] = {}
+        if agent.aux_inputs:
+            late = port.aux.wait_tick(k, wait_s, ignore=self._dead)
+            if late and lockstep:
+                raise BusTimeoutError(f"bus: {agent.robot} did not receive aux of tick {k} "
+                                      f"from {', '.join(late)}")
+            aux = {s: m for s, m in port.aux.delivered(t).items() if m.get("tick") == k}
+        return agent.command(t, states, aux)
 
     def _command(self, agent: AgentLogic, k: int, t: float, cmd: dict[str, float],
                  device: Device | None, bus: RunBus,
-                 states_now: Mapping[str, Mapping[str, float]]) -> None:
-        """Check the command against the device, pass it through the safety layer, apply it,
-        and record what was asked and what was applied."""
+                 states_now: Mapping[str, Mapping[str, float]]) -> tuple[
+            dict[str, Any], Device | None, dict[str, float]]:
+        """Check the command against the device and pass it through the safety layer: the
+        command row (what was asked), the device and what to send it."""
         if device is not None:
             missing = [key for key in device.required_command_keys() if key not in cmd]
             if missing:
@@ -612,9 +649,23 @@ class Runner:
                 self._event(bus, note.robot, k, t, f"safety_{note.kind}", note.detail)
             if notes:
                 msg["safety_interventions"] = float(len(notes))
-        applied = device.apply(sent) if device is not None else {}
-        msg.update({f"applied_{key}": v for key, v in applied.items()})
-        self._put(bus, "cmd", agent.robot, msg)
+        return msg, device, sent
+
+    def _apply(self, jobs: list[tuple[dict[str, Any], Device | None, dict[str, float]]],
+               devices: Mapping[str, Device], bus: RunBus) -> None:
+        """Every command to its device at once (``DeviceIO``), recorded in the agents' order
+        with what was applied; the first device error is raised once all are recorded."""
+        io = self._io if self._io is not None else DeviceIO(devices)
+        results = io.apply_all([(dev, sent) for _, dev, sent in jobs])
+        error: BaseException | None = None
+        for (msg, _, _), applied in zip(jobs, results, strict=True):
+            if isinstance(applied, BaseException):
+                error = error or applied
+                continue
+            msg.update({f"applied_{key}": v for key, v in applied.items()})
+            self._put(bus, "cmd", msg["robot"], msg)
+        if error is not None:
+            raise error
 
     def _faults_at(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus) -> None:
         """Start and end the experiment's injected faults due at ``t``; each is an event."""
@@ -694,6 +745,18 @@ class Runner:
             except Exception:  # noqa: BLE001
                 sent[name] = False
         return sent
+
+
+def _stale_marked(states: Mapping[str, Any], late: list[str]) -> dict[str, Any]:
+    """The states an agent received, those of ``late`` sources (last sample, not this
+    tick's) marked ``stale`` = 1."""
+    return {src: ({**msg, "stale": 1.0} if src in late else msg) for src, msg in states.items()}
+
+
+def _own_stale(states_now: Mapping[str, Mapping[str, float]], robot: str) -> dict[
+        str, Mapping[str, float]]:
+    """What the safety layer sees when ``robot``'s agent did not get its own state in time."""
+    return {**states_now, robot: {**states_now.get(robot, {}), "stale": 1.0}}
 
 
 class _Guardian:
