@@ -169,13 +169,15 @@ class RunRecorder:
             self._channels[topic] = ch
         return ch
 
-    def record(self, kind: str, msg: Mapping[str, Any]) -> None:
-        """``kind`` is ``state``, ``aux``, ``cmd`` or ``event``."""
+    def record(self, kind: str, msg: Mapping[str, Any], data: bytes | None = None) -> None:
+        """``kind`` is ``state``, ``aux``, ``cmd`` or ``event``; ``data``: the message's JSON
+        bytes as the bus carried them (written as they are, not encoded again)."""
         robot = str(msg.get("robot", ""))
         topic = f"/{kind}/{robot}" if robot and kind != "event" else f"/{kind}"
         t_s = float(msg.get("t_s", 0.0))
         ns = int(round(max(t_s, 0.0) * 1e9))
-        data = json.dumps(msg, separators=(",", ":")).encode()
+        if data is None:
+            data = json.dumps(msg, separators=(",", ":")).encode()
         self._mcap.add_message(self._channel(topic, kind), log_time=ns, publish_time=ns,
                                data=data)
         if self._fox.live is not None:

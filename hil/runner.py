@@ -102,7 +102,7 @@ class _Tap:
         self.rejections: list[str] = []  # samples that are not the run's: events, not data
         self.session = zenoh.open(zenoh_config(endpoints))
         self._cond = threading.Condition()
-        self._pending: list[tuple[str, dict[str, Any]]] = []
+        self._pending: list[tuple[str, dict[str, Any], bytes]] = []
         self._counts: dict[tuple[str, int], int] = {}
         self.hello: set[str] = set()
         self._sub = self.session.declare_subscriber(f"{prefix}/**", self._on_sample)
@@ -114,12 +114,13 @@ class _Tap:
                 self.rejections.append(f"{sample.key_expr}: {reason}")
             return
         kind = str(sample.key_expr)[len(self.prefix) + 1:].split("/", 1)[0]
-        msg = decode(sample.payload.to_bytes())
+        raw = sample.payload.to_bytes()
+        msg = decode(raw)
         with self._cond:
             if msg.get("hello"):
                 self.hello.add(f"{kind}/{msg.get('robot', '')}")
             else:
-                self._pending.append((kind, msg))
+                self._pending.append((kind, msg, raw))
                 key = (kind, int(msg.get("tick", -1)))
                 self._counts[key] = self._counts.get(key, 0) + 1
             self._cond.notify_all()
@@ -144,8 +145,9 @@ class _Tap:
             out, self.rejections = self.rejections, []
         return out
 
-    def drain(self) -> list[tuple[str, dict[str, Any]]]:
-        """Received messages in a deterministic order (tick, kind, robot, sequence)."""
+    def drain(self) -> list[tuple[str, dict[str, Any], bytes]]:
+        """Received messages (kind, decoded, the bytes as received) in a deterministic order
+        (tick, kind, robot, sequence)."""
         with self._cond:
             items, self._pending = self._pending, []
         items.sort(key=lambda km: (int(km[1].get("tick", -1)), KIND_ORDER.get(km[0], 9),
@@ -426,8 +428,8 @@ class Runner:
             self._stop_robots(devices, bus, "end of the run")
             self._write_link_stats(outcome.folder, devices, bus, clock)
             tap.wait_all(self._sent, timeout_s=2.0)  # the last events reach the tap
-            for kind, msg in tap.drain():
-                recorder.record(kind, msg)
+            for kind, msg, raw in tap.drain():
+                recorder.record(kind, msg, raw)
             recorder.flush()
         outcome.missed_deadlines = clock.missed_deadlines
         outcome.safety = self.safety.counts
@@ -519,8 +521,8 @@ class Runner:
                 ok = tap.wait_counts(k, expected, wait_s if lockstep else dt)
                 if not ok and lockstep:
                     raise BusTimeoutError(f"bus: the recorder did not receive tick {k}")
-                for kind, msg in tap.drain():
-                    recorder.record(kind, msg)
+                for kind, msg, raw in tap.drain():
+                    recorder.record(kind, msg, raw)
                 recorder.flush()
                 bar.update(1)
                 if self.on_tick is not None:
