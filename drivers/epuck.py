@@ -432,7 +432,7 @@ class EPuckRobot(DiffDriveRobot):
         ser = self._ser
         deadline = time.monotonic() + budget_s
         got = bytearray()
-        for _attempt in range(2):
+        for attempt in range(2):
             with contextlib.suppress(serial.SerialException, OSError):
                 ser.reset_input_buffer()
             try:
@@ -453,7 +453,9 @@ class EPuckRobot(DiffDriveRobot):
                 info = proto.parse_version(bytes(got))
             except ValueError:
                 continue
-            self._drain_quiet()
+            # the link is ordered: after a whole first answer only what is already here is
+            # stale; after a retry the first V's late answer may still be on the wire
+            self._drain_quiet(0.01 if attempt else 0.0)
             return info
         if not got:
             raise DeviceOpenError(self.port_url, "no answer (robot off, wrong selector position, "

@@ -85,12 +85,15 @@ _HELP_LINES = (
 HELP_TEXT = b"\n" + b"".join(line.encode() + b"\r\n" for line in _HELP_LINES)
 
 
-def _ready(fd: int, events: int, timeout_s: float) -> bool:
+def _ready(fd: int, events: int, timeout_s: float, wake: int | None = None) -> bool:
     """Wait until ``fd`` is ready for ``events``: poll(2) through ``selectors`` (never select(),
-    which fails for descriptors ≥ 1024: "filedescriptor out of range in select()")."""
+    which fails for descriptors ≥ 1024: "filedescriptor out of range in select()"). A readable
+    ``wake`` descriptor (the fake's stop) ends the wait early: False."""
     with selectors.PollSelector() as sel:
         sel.register(fd, events)
-        return bool(sel.select(timeout_s))
+        if wake is not None:
+            sel.register(wake, selectors.EVENT_READ)
+        return any(key.fd == fd for key, _ in sel.select(timeout_s))
 
 
 class _StoppedError(Exception):
@@ -200,6 +203,7 @@ class FakeEPuck:
         # transport state
         self._lock = threading.RLock()
         self._stopping = threading.Event()
+        self._wake: int | None = None  # eventfd written by stop(): ends the thread's poll
         self._thread: threading.Thread | None = None
         self._master: int | None = None
         self._slave: int | None = None
@@ -242,6 +246,7 @@ class FakeEPuck:
         self._banner_pending = not self.wifi
         if self.transport == "pty":
             self._boot_banner()
+        self._wake = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
         self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
         self._thread.start()
         return self
@@ -249,12 +254,19 @@ class FakeEPuck:
     def request_stop(self) -> None:
         """Ask the serving thread to end (``stop`` waits for it); lets many fakes stop at once."""
         self._stopping.set()
+        if self._wake is not None:
+            with contextlib.suppress(OSError):
+                os.eventfd_write(self._wake, 1)  # wakes the thread's poll at once
 
     def stop(self) -> None:
-        self._stopping.set()
+        self.request_stop()
         if self._thread is not None:
-            # the thread checks the flag every 20 ms; it is a daemon, so exit is never held
+            # the wake descriptor ends the thread's wait; it is a daemon, so exit is never held
             self._thread.join(timeout=2.0)
+        if self._wake is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._wake)
+            self._wake = None
         self._close_link()
         if self._listen is not None:
             self._listen.close()
@@ -449,7 +461,7 @@ class FakeEPuck:
         if not self._ensure_link():
             return
         fd = self._fileno()
-        if not _ready(fd, selectors.EVENT_READ, timeout_s):
+        if not _ready(fd, selectors.EVENT_READ, timeout_s, self._wake):
             return
         try:
             data = os.read(fd, 4096) if self._master is not None else self._client.recv(4096)  # type: ignore[union-attr]
