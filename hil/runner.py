@@ -375,6 +375,8 @@ class Runner:
             self._open_devices(stack, devices, clock, world)
             check_commands(agents, devices)
             check_faults(self.exp.faults, devices)
+            if world is None:  # hardware: a fresh plant is where it starts; a real arm is not
+                self._to_start_pose(spec, devices, outcome.folder)
             pose = self.pose.kind.build(self.pose.config,
                                         self._pose_context(self.pose, world, devices))
             pose.open()
@@ -459,6 +461,22 @@ class Runner:
             stack.callback(port.close)
             ports[agent.robot] = port
         return ports
+
+    def _to_start_pose(self, spec: RunSpec, devices: Mapping[str, Device],
+                       folder: Path) -> None:
+        """Start the CAN log of every device that keeps one, and move every robot that has a
+        start pose and can move there (``move_to``) before the controller starts."""
+        for name, dev in devices.items():
+            start_log = getattr(dev, "start_can_log", None)
+            if start_log is not None:
+                start_log(folder / f"can_{name}.asc")
+            pose = self.exp.study.start_pose(spec, name)
+            move_to = getattr(dev, "move_to", None)
+            if pose is not None and move_to is not None:
+                reached = move_to(pose, tol_rad=0.01, timeout_s=15.0,
+                                  period_s=self.exp.period_s)
+                dev.emit("start_pose", f"moved to {[round(q, 4) for q in reached]} rad before "
+                         "the controller", **{f"q{i + 1}_rad": q for i, q in enumerate(reached)})
 
     def _open_devices(self, stack: ExitStack, devices: dict[str, Device], clock: Clock,
                       world: World | None) -> None:

@@ -121,6 +121,10 @@ def test_the_readme_hardware_command_runs_on_fakes(tmp_path):
     finally:
         _stop(proc)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
-    assert summary["status"] == "completed", done.stderr
-    assert summary["backend"] == "hardware" and len(summary["runs"]) == 6
+    assert summary["status"] == "completed", \
+        [(r["controller"], r.get("detail")) for r in summary["runs"]]
+    from hil.experiment import load_experiment
+
+    runs = load_experiment(EXPERIMENTS / "p1_formation.yaml").study.runs()
+    assert summary["backend"] == "hardware" and len(summary["runs"]) == len(runs)
     assert done.returncode in (0, 1)  # the paper's ordering on odometry is reported, not assumed

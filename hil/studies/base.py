@@ -216,6 +216,11 @@ class Study(ABC, Generic[C]):
             return init["x_m"], init["y_m"], init.get("theta_rad", 0.0)
         return None
 
+    def start_pose(self, run: RunSpec, robot: str) -> list[float] | None:
+        """Joint positions [rad] ``robot`` is brought to before ``run``'s controller starts, on
+        hardware whose device can ``move_to`` (an arm); None: the robot starts where it is."""
+        return None
+
     def state_from_reading(self, robot: str, reading: Mapping[str, float],
                            previous: Mapping[str, float] | None, dt_s: float) -> dict[str, float]:
         """The state published for ``robot``; default adds backward-difference velocities."""

@@ -64,6 +64,13 @@ class P3Scara(Study[P3Config]):
     def runs(self) -> list[RunSpec]:
         return [RunSpec(case, c.name) for case in self.cases for c in self.controllers]
 
+    def start_pose(self, run: RunSpec, robot: str) -> list[float] | None:
+        """Every controller starts from the experiment's initial joint angles (on hardware the
+        arm is moved there first, so a run does not start where the previous one ended)."""
+        if robot != self.robot:
+            return None
+        return [self.initial.get("q1_rad", 0.0), self.initial.get("q2_rad", 0.0)]
+
     def build_world(self, run: RunSpec, rng: np.random.Generator) -> World:
         world = World()
         params = ScaraParams.from_options(self.cases.get(run.case, {}))
