@@ -124,3 +124,27 @@ def test_fault_errors_are_one_line(follow_yaml, tmp_path):
     with pytest.raises(HilError, match="robot F: its device 'diffdrive' cannot take an injected "
                                        "emcy"):
         runner.run()
+
+
+@pytest.mark.parametrize(("fault", "reason"), [("emcy", "EMCY"), ("heartbeat_loss", "heartbeat"),
+                                               ("emcy_warning", None)])
+def test_drive_faults_in_the_cia402_fake(tmp_path, fault, reason):
+    root = Path(__file__).resolve().parent.parent / "experiments"
+    exp = tmp_path / "p3_fault.yaml"
+    exp.write_text(f"extends: {root / 'p3_scara.yaml'}\nexperiment: p3_fault\nduration_s: 1.0\n"
+                   f"feedforward: {{path: {root / 'p3_ff.npz'}}}\n"
+                   "controllers: {FLC: {enabled: false}, ANFC: {enabled: false}}\n"
+                   # the fake's consumer time made short enough to lapse within the run
+                   "sim: {device: 'scara+fake://?nodes=1,2&heartbeat_timeout_s=0.2'}\n"
+                   f"faults: [{{kind: {fault}, at_s: 0.5, robot: arm}}]\n")
+    summary = Runner(load_experiment(exp), RunOptions(out=tmp_path / "o", progress=False)).run()
+    run = summary["runs"][0]
+    folder = tmp_path / "o" / run["folder"]
+    if reason is None:  # a warning is an event; the arm keeps running
+        assert run["status"] == "completed"
+        assert _events(folder, "drive_warning")
+        return
+    assert run["status"] == "failed" and "safety stop" in run["detail"]
+    assert reason.lower() in run["detail"].lower()
+    stops = _events(folder, "safety_stop")
+    assert stops and all(float(e["t"]) >= 0.5 for e in stops)
