@@ -1,77 +1,193 @@
-"""Bus latency: a state through hil's bus (JSON, link schedule, lockstep wait) against plain
-zenoh-python pub/sub between the same two loopback sessions, in the same run.
+"""Bus delivery latency: a state through hil's bus against plain zenoh-python pub/sub with the
+same JSON payload, between the same sessions, interleaved (plain, hil, plain, …, 10 ms apart).
 
-Run: ``.venv/bin/python -m benchmarks.bench_bus [--samples N]``.
+hil's path: the runner's router session encodes, signs (HMAC) and puts a state; the agents'
+shared session checks the signature, decodes, hands it to the port's inbox through its link
+schedule, and the agent's ``wait_tick`` returns (then ``delivered``). The plain path: the same
+router session puts ``json.dumps`` of the same message on a key of the run; a plain subscriber
+on the same agents' session ``json.loads`` it and hands it to a queue the main thread reads.
+
+Two placements: ``in-process`` (the agents' session in this process, as in ``hil run``) and
+``cross-process`` (the agents' session in a child process; arrival − send on the shared
+monotonic clock). Each placement runs ``--reps`` repetitions; the table gives p50/p99 per path
+and the ratio hil/plain per repetition, with its spread (min–max over repetitions).
+
+Run: ``.venv/bin/python -m benchmarks.bench_bus [--samples 200] [--reps 3]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import queue
+import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
-import zenoh
 
 from benchmarks.report import emit
-from hil.bus import AgentPort, BusEndpoints, RunBus, free_port, zenoh_config
+from hil.bus import AgentPort, AgentSession, BusEndpoints, RunAuth, RunBus, free_port
+
+ROOT = Path(__file__).resolve().parent.parent
+GAP_S = 0.010
 
 
-def _stats(lat_s: list[float]) -> tuple[float, float, float]:
-    a = np.asarray(lat_s) * 1e6
-    return float(np.median(a)), float(np.percentile(a, 99)), float(a.mean())
+def _state(k: int) -> dict[str, Any]:
+    return {"robot": "L", "tick": k, "t_s": k * 0.1, "x_m": 0.1 * k, "y_m": 0.2,
+            "theta_rad": 0.3, "vx_m_s": 0.1, "vy_m_s": 0.04, "xh_m": 0.1, "yh_m": 0.2,
+            "sent_s": 0.0}
 
 
-def plain(bus: RunBus, n: int) -> list[float]:
-    q: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    with zenoh.open(zenoh_config(bus.peer_endpoints())) as other:
-        sub = other.declare_subscriber("bench/plain", lambda s: q.put(s.payload.to_bytes()))
-        pub = bus.session.declare_publisher("bench/plain",
-                                            congestion_control=zenoh.CongestionControl.BLOCK)
-        time.sleep(0.3)
-        out = []
-        payload = b"x" * 160  # about the size of one JSON state
-        for _ in range(n):
-            t0 = time.perf_counter()
-            pub.put(payload)
-            q.get(timeout=5)
-            out.append(time.perf_counter() - t0)
-        pub.undeclare()
-        sub.undeclare()
-    return out
+class _Receiver:
+    """The agents' side: a hil port reading L and a plain subscriber of ``<prefix>/aux/plain``."""
+
+    def __init__(self, endpoints: BusEndpoints, prefix: str) -> None:
+        self.shared = AgentSession(endpoints, prefix)
+        self.port = AgentPort("F", endpoints, prefix, state_inputs=("L",), session=self.shared)
+        self.plain: queue.SimpleQueue[tuple[float, dict[str, Any]]] = queue.SimpleQueue()
+        self._sub = self.shared.session.declare_subscriber(
+            f"{prefix}/aux/plain", lambda s: self.plain.put(
+                (time.perf_counter(), json.loads(s.payload.to_bytes()))))
+
+    def hil(self, k: int) -> float:
+        """Arrival time of tick ``k`` through the port (minus its send time)."""
+        if self.port.states.wait_tick(k, 5.0):
+            raise TimeoutError(f"tick {k} not delivered")
+        msg = self.port.states.delivered(k * 0.1)["L"]
+        return time.perf_counter() - float(msg["sent_s"])
+
+    def plain_one(self) -> float:
+        t, msg = self.plain.get(timeout=5.0)
+        return t - float(msg["sent_s"])
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.port.close()
+        self.shared.close()
 
 
-def ours(bus: RunBus, n: int) -> list[float]:
-    port = AgentPort("F", bus.peer_endpoints(), bus.prefix, state_inputs=("L",))
+def _send_pair(bus: RunBus, k: int) -> None:
+    msg = _state(k)
+    msg["sent_s"] = time.perf_counter()
+    bus.session.put(bus.key("aux", "plain"), json.dumps(msg, separators=(",", ":")).encode())
+    time.sleep(GAP_S)
+    msg = _state(k)
+    msg["sent_s"] = time.perf_counter()
+    bus.put(bus.key("state", "L"), msg)
+    time.sleep(GAP_S)
+
+
+def _join(bus: RunBus, ready: Any) -> None:
+    deadline = time.monotonic() + 10
+    while not ready():
+        bus.put(bus.key("state", "L"), {"robot": "L", "hello": True, "tick": -1, "t_s": 0})
+        time.sleep(0.005)
+        if time.monotonic() > deadline:
+            raise TimeoutError("the receiver did not join")
+
+
+def in_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[float]]:
+    rx = _Receiver(bus.peer_endpoints().for_user("agent_F"), bus.prefix)
     try:
-        while not port.states.joined():
-            bus.put(bus.key("state", "L"), {"robot": "L", "hello": True, "tick": -1, "t_s": 0})
-            time.sleep(0.005)
-        out = []
-        for k in range(n):
-            msg = {"robot": "L", "tick": k, "t_s": k * 0.1, "x_m": 0.1 * k, "y_m": 0.2,
-                   "theta_rad": 0.3, "vx_m_s": 0.1, "vy_m_s": 0.04, "xh_m": 0.1, "yh_m": 0.2}
-            t0 = time.perf_counter()
-            bus.put(bus.key("state", "L"), msg)
-            port.states.wait_tick(k, 5.0)
-            port.states.delivered(k * 0.1)
-            out.append(time.perf_counter() - t0)
-        return out
+        _join(bus, rx.port.states.joined)
+        plain, hil = [], []
+        for i in range(n):
+            k = rep * n + i
+            done: list[float] = []
+            t = threading.Thread(target=lambda: done.extend([rx.plain_one(), rx.hil(k)]))
+            t.start()
+            _send_pair(bus, k)
+            t.join()
+            plain.append(done[0])
+            hil.append(done[1])
+        return plain, hil
     finally:
-        port.close()
+        rx.close()
+
+
+def cross_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[float]]:
+    peer = bus.peer_endpoints().for_user("agent_F")
+    assert peer.auth is not None
+    spec = {"connect": peer.connect, "prefix": bus.prefix, "n": n, "first": rep * n,
+            "logins": {r: list(v) for r, v in peer.auth.logins.items()},
+            "secret": peer.auth.secret.hex()}
+    child = subprocess.Popen([sys.executable, "-m", "benchmarks.bench_bus", "--child"],
+                             cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert child.stdin is not None and child.stdout is not None
+    child.stdin.write(json.dumps(spec) + "\n")
+    child.stdin.flush()
+    lines: queue.SimpleQueue[str] = queue.SimpleQueue()
+    reader = threading.Thread(target=lambda: [lines.put(ln) for ln in child.stdout or []],
+                              daemon=True)
+    reader.start()
+    joined = threading.Event()
+    _join(bus, lambda: joined.is_set() or (not lines.empty() and (joined.set() or True)))
+    for i in range(n):
+        _send_pair(bus, rep * n + i)
+    out = ""
+    while not out.startswith("{"):
+        out = lines.get(timeout=30)
+    child.wait(timeout=30)
+    res = json.loads(out)
+    return res["plain"], res["hil"]
+
+
+def _child() -> None:
+    spec = json.loads(sys.stdin.readline())
+    auth = RunAuth(logins={r: (u, p) for r, (u, p) in spec["logins"].items()},
+                   secret=bytes.fromhex(spec["secret"]))
+    endpoints = BusEndpoints(connect=spec["connect"], mode="client", auth=auth).for_user(
+        "agent_F")
+    rx = _Receiver(endpoints, spec["prefix"])
+    try:
+        while not rx.port.states.joined():
+            time.sleep(0.002)
+        print("joined", flush=True)
+        plain, hil = [], []
+        for i in range(spec["n"]):
+            plain.append(rx.plain_one())
+            hil.append(rx.hil(spec["first"] + i))
+        print(json.dumps({"plain": plain, "hil": hil}), flush=True)
+    finally:
+        rx.close()
+
+
+def _pct(a: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(a) * 1e6, q))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--samples", type=int, default=2000)
+    ap.add_argument("--samples", type=int, default=200, help="per repetition and path")
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child:
+        _child()
+        return
+    rows, detail = [], []
     with RunBus("hil/bench", BusEndpoints(listen=[f"tcp/127.0.0.1:{free_port()}"])) as bus:
-        base = _stats(plain(bus, args.samples))
-        mine = _stats(ours(bus, args.samples))
-    rows = [["plain zenoh pub/sub", *base, 1.0],
-            ["hil bus (state → agent)", *mine, mine[0] / base[0]]]
-    emit("bench_bus", ["path", "p50_us", "p99_us", "mean_us", "p50_ratio"], rows,
-         {"samples": args.samples})
+        for place, fn in (("in-process", in_process), ("cross-process", cross_process)):
+            reps = [fn(bus, args.samples, r + (0 if place == "in-process" else args.reps))
+                    for r in range(args.reps)]
+            r50 = [_pct(h, 50) / _pct(p, 50) for p, h in reps]
+            r99 = [_pct(h, 99) / _pct(p, 99) for p, h in reps]
+            plain = [x for p, _ in reps for x in p]
+            hil = [x for _, h in reps for x in h]
+            rows.append([place, _pct(plain, 50), _pct(plain, 99), _pct(hil, 50), _pct(hil, 99),
+                         float(np.median(r50)), min(r50), max(r50), float(np.median(r99)),
+                         min(r99), max(r99)])
+            detail.append({"placement": place, "ratio_p50_per_rep": r50,
+                           "ratio_p99_per_rep": r99})
+    emit("bench_bus", ["placement", "plain_p50_us", "plain_p99_us", "hil_p50_us", "hil_p99_us",
+                       "p50_ratio", "p50_ratio_min", "p50_ratio_max", "p99_ratio",
+                       "p99_ratio_min", "p99_ratio_max"], rows,
+         {"samples_per_rep": args.samples, "reps": args.reps, "gap_s": GAP_S,
+          "payload": "the same JSON state for both paths", "per_rep": detail})
 
 
 if __name__ == "__main__":

@@ -55,6 +55,7 @@ Values are JSON5 text (strings in inner quotes). The run's ``transport/auth/usrp
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import json
@@ -94,6 +95,12 @@ def free_port() -> int:
         return port
 
 
+@functools.lru_cache(maxsize=4096)
+def _signing_key(secret: bytes, identity: str) -> bytes:
+    """One publisher's key, derived once per run and identity (not per sample)."""
+    return hmac.new(secret, identity.encode(), hashlib.sha256).digest()
+
+
 @dataclass(frozen=True)
 class RunAuth:
     """One run's secrets: Zenoh logins by role and the key its samples are signed with."""
@@ -108,7 +115,7 @@ class RunAuth:
         return cls(logins=logins, secret=secrets.token_bytes(32))
 
     def signing_key(self, identity: str) -> bytes:
-        return hmac.new(self.secret, identity.encode(), hashlib.sha256).digest()
+        return _signing_key(self.secret, identity)
 
     def sign(self, identity: str, key_expr: str, payload: bytes) -> bytes:
         mac = hmac.new(self.signing_key(identity), key_expr.encode() + b"\0" + payload,
