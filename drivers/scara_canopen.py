@@ -31,7 +31,7 @@ Query keys (per-joint values as ``a,b`` or one value for both; unknown keys are 
   tpdo_timeout_s     wait for the TPDOs answering a SYNC (default 0.5)
   counts_per_rev     position units per joint turn (overrides 0x608F/0x6091/0x6092)
   velocity_unit      unit of 0x606C: inc/s (position units/s), rpm (motor), rad/s (overrides
-                     0x60A9)
+                     0x60A9, and 0x6096's velocity factor, which is read when no unit is declared)
   rated_torque_mnm   overrides 0x6076
   q_min_rad, q_max_rad  software position limits: written to 0x607D, checked on the host
   max_speed_rad_s    written to 0x6080 (motor rpm) and 0x607F, checked on the host
@@ -575,7 +575,7 @@ class Cia402Card(MotionCard):
                 rad_s = scale / (gear if motor_side else 1.0)
                 ax.vel_to_units = rad_s * ax.units_per_rev / (2 * math.pi)
         if unit == "inc/s":
-            ax.vel_to_units = 1.0
+            ax.vel_to_units = self._velocity_factor(ax) if not o.velocity_unit else 1.0
         elif unit == "rpm":
             ax.vel_to_units = ax.units_per_rev / 60.0 / gear
         elif unit == "rad/s":
@@ -594,6 +594,18 @@ class Cia402Card(MotionCard):
             ax.max_raw = min(32767, self._sdo_read(ax, c.MAX_TORQUE, fmt="<H"))
         if ax.max_raw <= 0:
             raise self._refuse(ax, "0x6072 max torque is 0: the drive would give no torque")
+
+    def _velocity_factor(self, ax: _Axis) -> float:
+        """Position units per second per unit of 0x606C when the drive uses the factor group's
+        0x6096 (velocity units → increments/s = value × numerator / divisor); 1 without it."""
+        num = self._sdo_try(ax, c.VELOCITY_FACTOR, 1)
+        den = self._sdo_try(ax, c.VELOCITY_FACTOR, 2)
+        if num is None or den is None:
+            return 1.0
+        if not num or not den or not 1e-6 <= num / den <= 1e6:
+            raise self._refuse(ax, f"0x6096 velocity factor {num}/{den} is implausible "
+                                   "(expected 1e-6..1e6); give velocity_unit= to override")
+        return float(num / den)
 
     def _configure(self, k: int, ax: _Axis) -> None:
         o = self.opts

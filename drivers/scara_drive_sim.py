@@ -80,6 +80,9 @@ class DriveBehaviour:
     velocity_unit: str = "inc/s"
     #: 0x60A9 present (declared velocity unit)
     declares_velocity_unit: bool = True
+    #: 0x6096 velocity factor (numerator, divisor) of the factor group: 0x606C is given in
+    #: velocity units, internal increments/s = value × numerator / divisor; None: no such object
+    velocity_factor: tuple[int, int] | None = None
     #: homing methods in 0x60E3 (others are refused with the homing-error bit)
     homing_methods: tuple[int, ...] = ALL_HOMING_METHODS
     #: 0x605A default
@@ -138,6 +141,9 @@ class SimulatedDrive:
         od_[c.IDENTITY][1].default, od_[c.IDENTITY][2].default = vendor, product
         od_[c.IDENTITY][3].default = revision
         od_[c.GEAR_RATIO][1].default, od_[c.GEAR_RATIO][2].default = gear
+        if b.velocity_factor is not None:
+            d.add_object(c._pair("Velocity factor", c.VELOCITY_FACTOR, "Numerator", "Divisor",
+                                 b.velocity_factor))
         if b.feed_constant is not None:
             d.add_object(c._pair("Feed constant", c.FEED_CONSTANT, "Feed", "Shaft revolutions",
                                  b.feed_constant))
@@ -181,12 +187,14 @@ class SimulatedDrive:
     def _from_rad_s(self, w: float) -> int:
         if self.b.velocity_unit == "rpm":
             return round(w * self.gear * 60 / (2 * math.pi))
-        return round(w * self.units_per_rev / (2 * math.pi))
+        num, den = self.b.velocity_factor or (1, 1)  # CiA 402 §6.2 factor group
+        return round(w * self.units_per_rev / (2 * math.pi) * den / num)
 
     def _to_rad_s(self, v: float) -> float:
         if self.b.velocity_unit == "rpm":
             return v * 2 * math.pi / 60 / self.gear
-        return v * 2 * math.pi / self.units_per_rev
+        num, den = self.b.velocity_factor or (1, 1)
+        return v * num / den * 2 * math.pi / self.units_per_rev
 
     def _velocity(self) -> int:
         return self._from_rad_s(float(self.plant.x[2 + self.axis]))

@@ -174,3 +174,23 @@ def test_rated_torque_override_and_max_torque_written():
         assert drive.param(c.MAX_TORQUE) * drive.unit_nm == pytest.approx(2.0, abs=1e-3)
     finally:
         dev.close()
+
+
+@pytest.mark.parametrize("factor", [(1, 10), (25, 2)])
+def test_velocity_in_the_factor_groups_velocity_units(factor):
+    """0x6096 (CiA 402 factor group): 0x606C in velocity units, increments/s = value × num/div."""
+    plant = ScaraPlant(dq1_rad_s=3.0, dq2_rad_s=-1.5)
+    dev, _ = _open(DriveBehaviour(declares_velocity_unit=False, velocity_factor=factor),
+                   plant=plant)
+    try:
+        st = dev.read()
+        lsb = 2 * math.pi / 4000 * factor[0] / factor[1]  # one velocity unit [rad/s]
+        assert st["dq1_rad_s"] == pytest.approx(3.0, abs=lsb)
+        assert st["dq2_rad_s"] == pytest.approx(-1.5, abs=lsb)
+    finally:
+        dev.close()
+
+
+def test_an_implausible_velocity_factor_is_refused():
+    with pytest.raises(DeviceOpenError, match=r"0x6096 velocity factor 1/0 is implausible"):
+        _open(DriveBehaviour(declares_velocity_unit=False, velocity_factor=(1, 0)))
