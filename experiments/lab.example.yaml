@@ -21,6 +21,16 @@
 # ?timeout_s=0.25 (read timeout; Bluetooth latency is 20-40 ms), ?reconnect_timeout_s=5.
 #
 # marker_id: the ArUco marker on the robot's top plate, used by the camera pose source.
+#
+# pose_source: where robot states come from in this lab; it replaces the experiment's 'truth'
+# on hardware, so the same experiment file runs unchanged. odometry: dead reckoning from the
+# e-pucks' step counters (no camera needed); camera: the ArUco tracker on this lab's camera and
+# arena below, e.g. {kind: camera, arena: calibration/arena.yaml}.
+pose_source: {kind: odometry}
+
+# safety: this lab's limits (each may only tighten the experiment's), e.g. the table's edges.
+safety: {geofence_m: [-0.2, -0.2, 1.4, 1.4], max_wheel_speed_rad_s: 6.0}
+
 robots:
   F1:
     device: "epuck:///dev/rfcomm0"
