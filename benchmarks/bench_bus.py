@@ -90,6 +90,15 @@ def _join(bus: RunBus, ready: Any) -> None:
             raise TimeoutError("the receiver did not join")
 
 
+def _receive_pair(rx: _Receiver, k: int, done: list[float]) -> None:
+    done.extend([rx.plain_one(), rx.hil(k)])
+
+
+def _lines(stream: Any, out: queue.SimpleQueue[str]) -> None:
+    for line in stream:
+        out.put(line)
+
+
 def in_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[float]]:
     rx = _Receiver(bus.peer_endpoints().for_user("agent_F"), bus.prefix)
     try:
@@ -98,7 +107,7 @@ def in_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[float]]
         for i in range(n):
             k = rep * n + i
             done: list[float] = []
-            t = threading.Thread(target=lambda: done.extend([rx.plain_one(), rx.hil(k)]))
+            t = threading.Thread(target=_receive_pair, args=(rx, k, done))
             t.start()
             _send_pair(bus, k)
             t.join()
@@ -121,14 +130,11 @@ def cross_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[floa
     child.stdin.write(json.dumps(spec) + "\n")
     child.stdin.flush()
     lines: queue.SimpleQueue[str] = queue.SimpleQueue()
-    reader = threading.Thread(target=lambda: [lines.put(ln) for ln in child.stdout or []],
-                              daemon=True)
-    reader.start()
-    joined = threading.Event()
-    _join(bus, lambda: joined.is_set() or (not lines.empty() and (joined.set() or True)))
+    threading.Thread(target=_lines, args=(child.stdout, lines), daemon=True).start()
+    _join(bus, lambda: not lines.empty())  # the child prints "joined" first
     for i in range(n):
         _send_pair(bus, rep * n + i)
-    out = ""
+    out = lines.get(timeout=30)
     while not out.startswith("{"):
         out = lines.get(timeout=30)
     child.wait(timeout=30)
