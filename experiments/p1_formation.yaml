@@ -1,7 +1,8 @@
 # Paper P1 — Lin, Chan, Chang, Yang, Chang, "Adaptive Neuro-Fuzzy Formation Control for
 # Leader-Follower Mobile Robots", Int. J. Fuzzy Systems 15(3), 2013 (seed 000, papers.md §P1).
 # Three followers and one leader (e-puck1), head-point control, CA vs NFC vs ANFFC, cases C1/C2.
-# Runs: every case × controller (C1-CA, C1-NFC, C1-ANFFC, C2-CA, ...).
+# Runs: every case × controller (C1-CA, C1-NFC, C1-ANFFC, C1-NFC_eq21, C1-ANFFC_fixed, C2-CA, ...);
+# NFC_eq21 and ANFFC_fixed are the negative controls (see controllers and metrics).
 #
 # To run against the protocol-level fake e-puck change only `sim.device`; a camera variant is a
 # sibling file with `extends: p1_formation.yaml` that overrides `pose_source`.
@@ -56,7 +57,8 @@ controllers:
   # first-order leader-following consensus u_i = −k e_i (e_i of eq. 12), no leader velocity
   # feed-forward: it lags a moving leader by ≈ v/k. The paper leaves k open; we take k = 1 1/s,
   # the protocol u_i = −Σ a_ij(ξ_i − ξ_j) − b_i(ξ_i − ξ_n) with the paper's unit weights and no
-  # extra gain (with k = 3 our CA beats NFC under the e-puck limit: the ordering depends on k).
+  # extra gain. The ordering depends on k: with k = 2 or 3 our CA beats the NFC (scale 1) on
+  # both geometries; NFC scale 2 restores it, 0.5 breaks it even at k = 0.5 (sweep.py).
   CA:
     k_1_s: 1.0
   # NFC — the fixed neuro-fuzzy controller of Fig. 2 / Table 1: input S = c1 e + c2 ∫e,
@@ -68,7 +70,8 @@ controllers:
   # normalise: true, g_i = output_scale_m_s / (c1 (b_i + Σ_j a_ij)) — eq. 21's factor, so the
   # fuzzy term drives Ṡ_i exactly as in the ANFFC and NFC differs from ANFFC only by the
   # missing feed-forward, adaptation and robust term. (normalise: false, scale 1 makes NFC a
-  # high-gain controller that beats ANFFC on the unlimited p1_paper geometry.)
+  # high-gain controller that beats ANFFC on the unlimited p1_paper geometry on every index,
+  # and on epuck1 in C2 ITSE.)
   # law: eq21 would use eq. 21 with fixed parameters (an ablation, not the baseline).
   NFC:
     c1: 3.0
@@ -97,6 +100,35 @@ controllers:
     r2: 0.19
     r3: 0.19
     r4: 0.19
+    E0: 0.0
+    centres0: [-1.0, -0.67, -0.33, 0.33, 0.67, 1.0]
+    sigmas0: 0.5
+    theta0: [1.0, 0.67, 0.33, -0.33, -0.67, -1.0]
+    robust: {kind: boundary, boundary_width: 0.05}
+    sigma_min: 0.05
+    coupling: solve
+  # The NEGATIVE CONTROLS, run and scored like the others (checks "... (negative control)"):
+  # NFC_eq21 — eq. 21 with the NFC's fixed parameters: leader and neighbour feed-forward,
+  #   −c2 e and the coupled solve, no adaptation, no robust term;
+  # ANFFC_fixed — the ANFFC above with its learning rates r1..r4 = 0 (with E0 = 0 its robust
+  #   term stays 0, so it is the same law as NFC_eq21 reached through the ANFFC's code).
+  # The claim that the ANFFC is better BECAUSE it adapts is the check "ANFFC beats eq. 21 with
+  # fixed parameters"; ANFFC_fixed must fail it.
+  NFC_eq21:
+    c1: 3.0
+    c2: 2.0
+    centres: [-1.0, -0.67, -0.33, 0.33, 0.67, 1.0]
+    sigmas: 0.5
+    theta: [1.0, 0.67, 0.33, -0.33, -0.67, -1.0]
+    output_scale_m_s: 1.0
+    law: eq21
+  ANFFC_fixed:
+    c1: 3.0
+    c2: 2.0
+    r1: 0.0
+    r2: 0.0
+    r3: 0.0
+    r4: 0.0
     E0: 0.0
     centres0: [-1.0, -0.67, -0.33, 0.33, 0.67, 1.0]
     sigmas0: 0.5
@@ -143,10 +175,34 @@ uncertainty:
 # (the extraction leaves the inner sum ambiguous; these are our reading), e from the recorded
 # head points; trapezoid rule at the period. Convergence check: RMS error over the last
 # converge_window_s below converge_ratio × the initial RMS error.
+# saturated_max: the wheel-limit check — every controller's wheel commands (counted BEFORE the
+# scaling and the anti-windup) saturated in at most this fraction of the periods. Our choice;
+# the paper's simulation has no limit. On epuck1 it FAILS (C1: NFC 47%, ANFFC 29%): the e-puck
+# comparison is made with the safety nets active; on p1_paper nothing saturates.
+# The checks besides Table 2's ordering and convergence, and what each negative control shows:
+#   "ANFFC beats eq. 21 with fixed parameters" — FAILS on epuck1 (ITSE ratio 1.012 / 1.018,
+#     ITAE 1.034 / 1.050 in C1 / C2) and on p1_paper (ITSE 0.0679 vs 0.0619): ANFFC's advantage
+#     over its own law with the adaptation off is not reproduced; the ordering comes from eq.
+#     21's structure (feed-forward, −c2 e, coupled solve), which the ordering's negative control
+#     (ANFFC_fixed in ANFFC's place) shows: it passes the ordering too.
+#   "eq. 25 moves the ANFFC's output against S" — Σ S·Δ < 0, Δ what one period's adaptation
+#     changed in the bracket of eq. 21; ANFFC_fixed has Δ = 0 and fails it.
+#   "the ANFFC's commands are eq. 21 written out" — eq. 21 from this file's c1, c2, graph and
+#     the recorded e, S, û_NFC, Ê, u_n reproduces the recorded commands; the direct NFC does not.
+#   "C1 → C2: CA and NFC get worse" — the paper's text and Table 2; FAILS here (a leader
+#     slower on average in C2 means a smaller lag); Table 3 (the e-puck experiment) has them
+#     better too (CA ITSE 408.9 → 50.1), against the paper's own text.
+# Table 3 (15 s, camera) is not compared number by number: our runs last 10 s (duration_s is
+# shared with Table 2's cases); its ordering is the same claim as Table 2's and its figures are
+# printed beside ours in the ordering and C1 → C2 checks.
+# `python -m hil.studies.p1_formation.sweep` prints the ordering for CA k ∈ {0.5, 1, 2, 3} ×
+# NFC scale ∈ {0.5, 1, 2, unnormalised} on epuck1 and p1_paper, and ITSE/ITAE under the
+# candidate definitions (dt or not, m or cm, the formula read literally) against Table 2.
 metrics:
   integration: trapezoid
   converge_window_s: 1.0
   converge_ratio: 0.2
+  saturated_max: 0.05
 
 plots:
   snapshots_s: [0.0, 5.0, 9.9]

@@ -18,6 +18,12 @@ from hil.cli import main
 ROOT = Path(__file__).resolve().parent.parent
 P1 = ROOT / "experiments" / "p1_formation.yaml"
 
+CONTROLS = ("NFC_eq21", "ANFFC_fixed")
+#: the checks that pass on both the truth and the camera runs (the others are findings that fail
+#: on the e-puck model: tests/test_study_p1.py EXPECTED_FAILING)
+PAPER_CLAIMS = {f"{c}: {i} ANFFC < NFC < CA" for c in ("C1", "C2") for i in ("ITSE", "ITAE")} | {
+    f"{c}: ANFFC formation error converges" for c in ("C1", "C2")}
+
 pytestmark = pytest.mark.skipif(not P1.exists(), reason="P1 experiment file not present")
 
 
@@ -34,11 +40,14 @@ def test_completes_every_case_and_controller(p1_runs):
     summary = json.loads((base / "a" / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["backend"] == "sim"
     got = {(r["case"], r["controller"]) for r in summary["runs"]}
-    assert got == {(c, k) for c in ("C1", "C2") for k in ("CA", "NFC", "ANFFC")}
+    assert got == {(c, k) for c in ("C1", "C2")
+                   for k in ("CA", "NFC", "ANFFC", "NFC_eq21", "ANFFC_fixed")}
     for run in summary["runs"]:
         assert set(run["metrics"]) >= {"ITSE", "ITAE"}
-        assert set(run["paper"]) >= {"ITSE", "ITAE"}
-    assert codes == [0, 0]
+        assert set(run["paper"]) >= {"ITSE", "ITAE"} or run["controller"] in CONTROLS
+    # exit code 1: some checks fail on the e-puck model (the findings of EXPECTED_FAILING in
+    # tests/test_study_p1.py), the paper's ordering and convergence pass
+    assert codes == [1, 1]
 
 
 def test_paper_ordering_holds(p1_runs):
@@ -51,7 +60,8 @@ def test_paper_ordering_holds(p1_runs):
                 by[(case, "CA")][index]
     names = [c["name"] for c in summary["checks"]]
     assert any("ITSE" in n and "C1" in n for n in names)
-    assert all(c["passed"] for c in summary["checks"]), summary["checks"]
+    assert all(c["passed"] for c in summary["checks"] if c["name"] in PAPER_CLAIMS), \
+        summary["checks"]
 
 
 def test_same_seed_identical_metrics_and_tables(p1_runs):
@@ -100,10 +110,11 @@ def test_camera_in_the_loop_passes_the_same_checks(p1_runs, tmp_path):
     base, _ = p1_runs
     camera_file = ROOT / "experiments" / "p1_formation_camera.yaml"
     out = tmp_path / "cam"
-    assert main(["run", str(camera_file), "--out", str(out), "--no-progress", "--no-plots"]) == 0
+    assert main(["run", str(camera_file), "--out", str(out), "--no-progress", "--no-plots"]) == 1
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed"
-    assert all(c["passed"] for c in summary["checks"]), summary["checks"]
+    assert all(c["passed"] for c in summary["checks"] if c["name"] in PAPER_CLAIMS), \
+        summary["checks"]
     truth = json.loads((base / "a" / "summary.json").read_text())
     for cam_run, truth_run in zip(summary["runs"], truth["runs"], strict=True):
         # measured, not true, poses: close to the truth run's figures, not equal to them

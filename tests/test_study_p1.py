@@ -85,7 +85,8 @@ def closed_loop(exp):
 # configuration ----------------------------------------------------------------------------------
 def test_runs_and_paper_values(exp):
     labels = [r.label for r in exp.study.runs()]
-    assert labels == ["C1-CA", "C1-NFC", "C1-ANFFC", "C2-CA", "C2-NFC", "C2-ANFFC"]
+    ctrls = ["CA", "NFC", "ANFFC", "NFC_eq21", "ANFFC_fixed"]
+    assert labels == [f"{c}-{k}" for c in ("C1", "C2") for k in ctrls]
     assert exp.study.paper_values(RunSpec("C1", "ANFFC")) == {"ITSE": 1.2, "ITAE": 18.3}
     assert exp.study.paper_values(RunSpec("C2", "CA")) == {"ITSE": 50.9, "ITAE": 418.0}
     nfc = exp.study.config.paper.tables()["table3"]["C1"].NFC
@@ -358,12 +359,36 @@ def test_closed_loop_ordering(closed_loop, case, index):
     assert v["ANFFC"] < v["NFC"] < v["CA"], v
 
 
-def test_closed_loop_checks_pass_and_saturation_happened(exp, closed_loop):
+#: The checks that FAIL on the e-puck model, each an honest finding (see the experiment file):
+#: the adaptation does not beat eq. 21 with fixed parameters, so the ordering also holds for
+#: the fixed-parameter law; the wheels saturate; CA's C2 error falls under the convergence
+#: ratio; CA and NFC get better, not worse, from C1 to C2.
+EXPECTED_FAILING = {
+    *(f"{c}: ANFFC beats eq. 21 with fixed parameters (the adaptation improves ITSE and ITAE)"
+      for c in ("C1", "C2")),
+    *(f"{c}: the ordering fails with ANFFC_fixed in ANFFC's place (negative control)"
+      for c in ("C1", "C2")),
+    *(f"{c}: wheel commands within the limit (saturated in <= 5% of the periods, every "
+      "controller)" for c in ("C1", "C2")),
+    "C2: CA formation error does not converge (negative control)",
+    "C1 → C2: CA and NFC get worse (ITSE and ITAE; paper §5.A, Table 2)",
+}
+
+
+def test_closed_loop_checks_and_saturation_happened(exp, closed_loop):
     results, _ = closed_loop
     checks = exp.study.checks(results)
     names = [c.name for c in checks]
     assert "C1: ITSE ANFFC < NFC < CA" in names and "C2: ANFFC formation error converges" in names
-    assert all(c.passed for c in checks), [c.as_dict() for c in checks if not c.passed]
+    assert {c.name for c in checks if not c.passed} == EXPECTED_FAILING, \
+        [c.as_dict() for c in checks if not c.passed]
+    # the negative controls: ANFFC_fixed is NFC_eq21 through the ANFFC's code
+    m = {(r.spec.case, r.spec.controller): r.metrics for r in results}
+    for case in ("C1", "C2"):
+        assert m[(case, "ANFFC_fixed")]["ITSE"] == pytest.approx(m[(case, "NFC_eq21")]["ITSE"])
+        assert m[(case, "ANFFC_fixed")]["adaptation_S_delta_m2_s"] == 0.0
+        assert m[(case, "ANFFC")]["adaptation_S_delta_m2_s"] < 0
+        assert m[(case, "NFC")]["eq21_residual_m_s"] > 0.01
     # the e-puck limit is active (this is not the unlimited paper geometry)
     assert max(r.metrics["saturated_fraction"] for r in results) > 0.05
 

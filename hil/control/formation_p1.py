@@ -14,7 +14,7 @@ sample (I_k = I_{k−1} + e_k dt).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Literal
 
@@ -289,6 +289,21 @@ def anffc_local(state: ANFFCState, e_m: Array, b_i: float, u_leader_m_s: ArrayLi
                   theta_hat=state.theta_hat + dtheta * dt_s)
     return ANFFCLocal(bracket_m_s=np.asarray(bracket), S=S, u_nfc_m_s=np.asarray(u_nfc),
                       u_c_m_s=u_c, next_state=nxt)
+
+
+def adaptation_effect_m_s(state: ANFFCState, local: ANFFCLocal, e_m: Array, b_i: float,
+                          params: ANFFCParams, dt_s: float,
+                          law: Callable[..., ANFFCLocal] | None = None) -> Array:
+    """What one period of eq. 25 changed in the bracket of eq. 21 at this period's e and ∫e.
+
+    The bracket recomputed with the adapted estimates (``local.next_state``, its ∫e reset to
+    the old one) minus ``local.bracket_m_s``: Δ(û_NFC + u_c) as the law uses them [m/s] per
+    axis. The Lyapunov argument behind eq. 25 needs S·Δ ≤ 0 (the adaptation moves the command
+    against S). ``law`` is the local law used (default ``anffc_local``).
+    """
+    probe = replace(local.next_state, integral_m_s=state.integral_m_s)
+    again = (law or anffc_local)(probe, e_m, b_i, np.zeros(2), params, dt_s)
+    return np.asarray(again.bracket_m_s - local.bracket_m_s)
 
 
 def coupled_matrix(A_ff: ArrayLike, b: ArrayLike, c1: float) -> Array:

@@ -29,10 +29,13 @@ import numpy as np
 from hil.control.expr import TimeExpression
 from hil.control.formation_p1 import (
     ANFFCLocal,
+    ANFFCParams,
     ANFFCState,
+    CAParams,
     IntegralState,
     NFCParams,
     SaturationKind,
+    adaptation_effect_m_s,
     anffc_local,
     ca_velocity_m_s,
     formation_error_m,
@@ -104,15 +107,27 @@ class LeaderAgent(AgentLogic):
         return _to_wheels(self.robot, ux, uy, own, self.geometry, self.options.saturation)
 
 
+def controller_kind(params: Any) -> str:
+    """CA, NFC or ANFFC: which law a controller entry runs (negative controls included)."""
+    if isinstance(params, ANFFCParams):
+        return "ANFFC"
+    if isinstance(params, CAParams):
+        return "CA"
+    return "NFC"
+
+
 class FollowerAgent(AgentLogic):
-    """A follower under CA, NFC or ANFFC; computes only from delivered states and aux."""
+    """A follower under CA, NFC or ANFFC; computes only from delivered states and aux.
+
+    ``controller`` is the entry's name (a negative control runs its kind's law)."""
 
     command_keys = WHEELS
 
     def __init__(self, robot: str, topo: Topology, offsets: Mapping[str, tuple[float, float]],
                  controller: str, params: Any, geometry: DiffDriveGeometry,
                  options: Agents, coupling: str, period_s: float) -> None:
-        self.topo, self.controller, self.params = topo, controller, params
+        self.topo, self.name, self.params = topo, controller, params
+        self.controller = controller = controller_kind(params)
         self.geometry, self.options, self.period_s = geometry, options, period_s
         self.i = topo.index(robot)
         self.b_i = float(topo.b[self.i])
@@ -202,31 +217,25 @@ class FollowerAgent(AgentLogic):
                 "Lx_m_s": float(tk.lead_meas[0]), "Ly_m_s": float(tk.lead_meas[1]),
                 "ux_prev_m_s": float(self.last_u[0]), "uy_prev_m_s": float(self.last_u[1])}
 
+    def _law(self, t_s: float, states: Mapping[str, State],
+             aux: Mapping[str, Mapping[str, float]]) \
+            -> tuple[np.ndarray, np.ndarray, np.ndarray, _Tick | None, IntegralState | None]:
+        """This period's (u, e, S, the coupled tick or None, the next ∫e state or None)."""
+        if self.coupled:
+            tk = self._local(t_s, states)
+            return self._solve(tk, aux), tk.e, tk.S, tk, tk.nfc_state
+        dt = _dt(self.last_t, t_s, self.period_s)
+        e = self.error_m(states)
+        if self.controller == "CA":
+            return ca_velocity_m_s(e, self.params), e, e, None, None
+        u, S, next_int = nfc_step(self.int_state, e, self.params, dt,
+                                  degree=self.b_i + float(self.a_row.sum()))
+        return u, e, S, None, next_int
+
     def command(self, t_s: float, states: Mapping[str, State],
                 aux: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
-        diag: dict[str, float] = {}
-        next_int: IntegralState | None = None
-        next_anffc: ANFFCState | None = None
-        if not self.coupled:
-            dt = _dt(self.last_t, t_s, self.period_s)
-            e = self.error_m(states)
-            if self.controller == "CA":
-                u = ca_velocity_m_s(e, self.params)
-                S = e
-            else:
-                u, S, next_int = nfc_step(self.int_state, e, self.params, dt,
-                                          degree=self.b_i + float(self.a_row.sum()))
-        else:
-            tk = self._local(t_s, states)
-            e, S = tk.e, tk.S
-            u = self._solve(tk, aux)
-            if tk.local is not None:
-                next_anffc = tk.local.next_state
-                diag.update({"unfc_x_m_s": float(tk.local.u_nfc_m_s[0]),
-                             "unfc_y_m_s": float(tk.local.u_nfc_m_s[1]),
-                             "uc_x_m_s": float(tk.local.u_c_m_s[0]),
-                             "uc_y_m_s": float(tk.local.u_c_m_s[1])})
-            next_int = tk.nfc_state
+        u, e, S, tk, next_int = self._law(t_s, states, aux)
+        local = tk.local if tk is not None else None
         self._tick = None
         self.last_t = t_s
         self.last_u = np.asarray(u, dtype=float)
@@ -234,14 +243,22 @@ class FollowerAgent(AgentLogic):
                          self.geometry, self.options.saturation)
         # Conditional integration: a saturated period advances neither ∫e nor the estimates.
         frozen = self.options.anti_windup and cmd["saturated"] > 0
-        if not frozen:
-            if next_int is not None:
-                self.int_state = next_int
-            if next_anffc is not None:
-                self.anffc_state = next_anffc
-        if self.controller == "ANFFC":
-            diag.update({"Ehat_x": float(self.anffc_state.E_hat[0]),
-                         "Ehat_y": float(self.anffc_state.E_hat[1])})
+        diag: dict[str, float] = {}
+        if not frozen and next_int is not None:
+            self.int_state = next_int
+        if local is not None:
+            # what eq. 25 changed in û_NFC + u_c at this S (zero when frozen)
+            delta = np.zeros(2) if frozen or tk is None else adaptation_effect_m_s(
+                self.anffc_state, local, tk.e, self.b_i, self.params, tk.dt_s, anffc_local)
+            if not frozen:
+                self.anffc_state = local.next_state
+            diag.update({"unfc_x_m_s": float(local.u_nfc_m_s[0]),
+                         "unfc_y_m_s": float(local.u_nfc_m_s[1]),
+                         "uc_x_m_s": float(local.u_c_m_s[0]),
+                         "uc_y_m_s": float(local.u_c_m_s[1]),
+                         "Ehat_x": float(self.anffc_state.E_hat[0]),
+                         "Ehat_y": float(self.anffc_state.E_hat[1]),
+                         "adapt_dx_m_s": float(delta[0]), "adapt_dy_m_s": float(delta[1])})
         diag["adapt_frozen"] = 1.0 if frozen else 0.0
         cmd.update({"ex_m": float(e[0]), "ey_m": float(e[1]), "S_x": float(S[0]),
                     "S_y": float(S[1])})

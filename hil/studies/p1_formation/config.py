@@ -29,6 +29,9 @@ from hil.studies.base import RobotSection, setup_of
 from sim_backends.diffdrive import geometry_for_model
 
 CONTROLLERS = ("CA", "NFC", "ANFFC")
+#: The negative controls: eq. 21 with the NFC's fixed parameters, and the ANFFC with its
+#: learning rates zero. Each must fail the check of the adaptation's benefit.
+NEGATIVE_CONTROLS = ("NFC_eq21", "ANFFC_fixed")
 FUZZY_SETS = 6
 HEAD_KEYS = ("x_m", "y_m", "theta_rad")
 
@@ -331,6 +334,33 @@ class ANFFCSection(Section):
             boundary_width=self.robust.boundary_width or 0.05, sigma_min=self.sigma_min)
 
 
+class NFCEq21Section(NFCSection):
+    """``controllers.NFC_eq21``: the negative control, eq. 21 with fixed parameters.
+
+    The NFC's fuzzy term inside eq. 21 (leader and neighbour feed-forward, −c2 e, the coupled
+    solve) with no adaptation and no robust term; ``law`` must be eq21."""
+
+    law: Literal["direct", "eq21"] = Field("eq21", description="must be eq21")
+
+    @field_validator("law")
+    @classmethod
+    def _eq21(cls, value: str) -> str:
+        if value != "eq21":
+            raise ValueError("the negative control NFC_eq21 uses law eq21")
+        return value
+
+
+class ANFFCFixedSection(ANFFCSection):
+    """``controllers.ANFFC_fixed``: the negative control, the ANFFC with r1 = … = r4 = 0."""
+
+    @field_validator("r1", "r2", "r3", "r4")
+    @classmethod
+    def _zero(cls, value: float) -> float:
+        if value != 0:
+            raise ValueError("the negative control ANFFC_fixed has learning rate 0")
+        return value
+
+
 class Controllers(Section):
     """``controllers``: the controllers compared, each run under every case."""
 
@@ -338,6 +368,11 @@ class Controllers(Section):
     NFC: NFCSection | None = Field(None, description="fixed neuro-fuzzy controller")
     ANFFC: ANFFCSection | None = Field(None, description="adaptive neuro-fuzzy formation "
                                        "controller")
+    NFC_eq21: NFCEq21Section | None = Field(None, description="negative control: eq. 21 with "
+                                            "the NFC's fixed parameters (no adaptation, no "
+                                            "robust term)")
+    ANFFC_fixed: ANFFCFixedSection | None = Field(None, description="negative control: the "
+                                                  "ANFFC with learning rates r1..r4 = 0")
 
     @model_validator(mode="after")
     def _some(self) -> Controllers:
@@ -345,10 +380,20 @@ class Controllers(Section):
             raise ValueError(f"expected a mapping of controllers ({', '.join(CONTROLLERS)})")
         return self
 
+    def sections(self) -> dict[str, CASection | NFCSection | ANFFCSection]:
+        """Each given controller's section, the paper's three first, then the controls."""
+        given = {name: getattr(self, name) for name in CONTROLLERS + NEGATIVE_CONTROLS}
+        return {name: s for name, s in given.items() if s is not None}
+
     def params(self) -> dict[str, CAParams | NFCParams | ANFFCParams]:
-        """Each given controller's parameters, in the paper's order CA, NFC, ANFFC."""
-        sections = {"CA": self.CA, "NFC": self.NFC, "ANFFC": self.ANFFC}
-        return {name: s.params() for name, s in sections.items() if s is not None}
+        """Each given controller's parameters, in the paper's order CA, NFC, ANFFC, then the
+        negative controls."""
+        return {name: s.params() for name, s in self.sections().items()}
+
+    def coupling_of(self, name: str) -> Literal["solve", "previous"]:
+        """How a controller's eq. 21 couples the followers (solve unless its section says)."""
+        section = getattr(self, name, None)
+        return section.coupling if isinstance(section, ANFFCSection) else self.coupling
 
     @property
     def coupling(self) -> Literal["solve", "previous"]:
@@ -469,6 +514,10 @@ class Metrics(Section):
                                      "is compared with the initial one [s]")
     converge_ratio: float = Field(0.2, gt=0, description="converged: final RMS error below "
                                   "this × the initial RMS error [1]")
+    saturated_max: float = Field(0.05, ge=0, le=1, description="the wheel-limit check: every "
+                                 "controller's wheel commands saturated at most this fraction "
+                                 "of the periods, counted before the scaling (our choice; the "
+                                 "paper's simulation has no limit) [1]")
 
 
 class Plots(Section):

@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from hil.control.expr import compile_expression
-from hil.control.formation_p1 import head_point_m
+from hil.control.formation_p1 import ANFFCParams, NFCParams, head_point_m
 from hil.studies.base import AgentLogic, Check, RunData, RunResult, RunSpec, Setup, Study
 from hil.studies.p1_formation.agents import CaseSpec, FollowerAgent, LeaderAgent
 from hil.studies.p1_formation.config import P1Config, P1Robot, Topology
+from hil.studies.p1_formation.conformance import eq21_residual_m_s
 from hil.studies.p1_formation.plots import formation_plots
 from hil.studies.p1_formation.scoring import formation_checks, formation_errors, formation_metrics
 from sim_backends.base import World
@@ -94,7 +95,8 @@ class P1Formation(Study[P1Config]):
         for f in topo.followers:
             out.append(FollowerAgent(f, topo, self.offsets, run.controller, params,
                                      self.geometry[f], options,
-                                     self.config.controllers.coupling, self.setup.period_s))
+                                     self.config.controllers.coupling_of(run.controller),
+                                     self.setup.period_s))
         return out
 
     def state_from_reading(self, robot: str, reading: Mapping[str, float],
@@ -126,7 +128,14 @@ class P1Formation(Study[P1Config]):
 
     def metrics(self, data: RunData) -> dict[str, float]:
         t, E = self._errors(data)
-        return formation_metrics(data, t, E, self.topology.followers, self.config.metrics)
+        out = formation_metrics(data, t, E, self.topology.followers, self.config.metrics)
+        params = self.controllers.get(data.spec.controller)
+        if isinstance(params, ANFFCParams | NFCParams):
+            res = eq21_residual_m_s(data, self.topology, params,
+                                    self.config.controllers.coupling_of(data.spec.controller))
+            if res is not None:
+                out["eq21_residual_m_s"] = res
+        return out
 
     def paper_values(self, run: RunSpec) -> dict[str, float]:
         return self.config.paper.values(run.case, run.controller)
