@@ -17,6 +17,8 @@ killed_agent           the robot's agent stops (crashed): no more commands from 
 bus_partition          the robot's samples stop reaching the other agents and theirs stop
                        reaching it (each side holds the last sample it had)
 foreign_state          a session without the run's signature puts aux samples for the robot
+duplicate_marker       a second copy of the robot's marker lies on the table (camera pose
+                       source on the sim backend): the tracker refuses both copies
 =====================  ========================================================================
 
 Device faults go to ``Device.inject_fault``; the others are applied by the runner through
@@ -38,7 +40,7 @@ DEVICE_FAULTS = ("link_drop", "dropped_bytes", "garbage", "stall", "emcy", "emcy
                  "heartbeat_loss")
 FaultKind = Literal["link_drop", "dropped_bytes", "garbage", "stall", "emcy", "emcy_warning",
                     "heartbeat_loss", "camera_freeze", "marker_occlusion", "killed_agent",
-                    "bus_partition", "foreign_state"]
+                    "bus_partition", "foreign_state", "duplicate_marker"]
 
 
 class FaultSection(Section):

@@ -26,6 +26,11 @@ class PoseSource(ABC):
     def read(self, t_s: float) -> dict[str, dict[str, float]]:
         """Measured quantities per robot at run time ``t_s``."""
 
+    def drain_events(self) -> list[tuple[str, str, str]]:
+        """What the source noticed since the last call, as ``(robot, kind, detail)`` events
+        for the recording (a marker id seen twice, say); default: nothing."""
+        return []
+
     def __enter__(self) -> PoseSource:
         self.open()
         return self

@@ -381,6 +381,10 @@ class Runner:
                                         self._pose_context(self.pose, world, devices))
             pose.open()
             stack.callback(pose.close)
+            if any(f.kind == "duplicate_marker" for f in self.exp.faults) and \
+                    not hasattr(pose, "duplicate_markers"):
+                raise _SetupError("a duplicate_marker fault needs the camera pose source on the "
+                                  "sim backend (it draws a second copy of the marker)")
             recorder.watch_camera(pose)  # camera frames and detections on /camera/*, if any
             self._drive(spec, clock, world, agents, ports, devices, pose, bus, tap, recorder,
                         outcome)
@@ -527,8 +531,10 @@ class Runner:
             for k in range(ticks + 1):
                 t = clock.now() if not lockstep else k * dt
                 self._tick, self._t = k, t
-                self._faults_at(k, t, devices, bus)
+                self._faults_at(k, t, devices, bus, pose)
                 self._publish_states(k, t, self.faults.reading(t, pose.read(t)), prev, bus)
+                for robot, kind, detail in pose.drain_events():
+                    self._event(bus, robot, k, t, kind, detail)
                 if k < ticks:
                     self._agents_step(k, t, agents, ports, devices, bus, wait_s, lockstep, prev)
                     seq = self._device_events(k, t, devices, bus, seq)
@@ -687,9 +693,11 @@ class Runner:
         if error is not None:
             raise error
 
-    def _faults_at(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus) -> None:
+    def _faults_at(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus,
+                   pose: Any) -> None:
         """Start and end the experiment's injected faults due at ``t``; each is an event."""
         start, end = self.faults.transitions(t)
+        duplicates = getattr(pose, "duplicate_markers", None)
         for f in start:
             self._event(bus, f.robot or "", k, t, "fault_start", f"{f.kind} injected",
                         fault=f.kind)
@@ -699,10 +707,14 @@ class Runner:
                 self._dead.add(f.robot)
             elif f.kind == "foreign_state" and f.robot is not None:
                 forge_samples(bus, f.robot, k, t)
+            elif f.kind == "duplicate_marker" and duplicates is not None:
+                duplicates.add(f.robot)
         for f in end:
             self._event(bus, f.robot or "", k, t, "fault_end", f"{f.kind} ended", fault=f.kind)
             if f.kind == "killed_agent":
                 self._dead.discard(f.robot or "")
+            if f.kind == "duplicate_marker" and duplicates is not None:
+                duplicates.discard(f.robot)
 
     def _bus_rejections(self, k: int, t: float, ports: Mapping[str, AgentPort], tap: _Tap,
                         bus: RunBus) -> None:

@@ -148,3 +148,28 @@ def test_drive_faults_in_the_cia402_fake(tmp_path, fault, reason):
     assert reason.lower() in run["detail"].lower()
     stops = _events(folder, "safety_stop")
     assert stops and all(float(e["t"]) >= 0.5 for e in stops)
+
+
+def test_a_duplicate_marker_is_resolved_by_the_tracker_and_recorded(tmp_path):
+    """A second copy of F1's marker on the table: the tracker keeps the copy nearest F1's
+    predicted pose (F1 stays measured, nothing is stopped) and every frame with the duplicate
+    is an event."""
+    root = Path(__file__).resolve().parent.parent / "experiments"
+    exp = tmp_path / "p1_dup.yaml"
+    exp.write_text(f"extends: {root / 'p1_formation_camera.yaml'}\nexperiment: p1_dup\n"
+                   "duration_s: 1.5\n"
+                   f"pose_source: {{arena: {root / 'arena.example.yaml'}, "
+                   f"camera: {root / 'camera.example.yaml'}}}\n"
+                   "safety: {stale_pose_s: 0.12}\n"
+                   "faults: [{kind: duplicate_marker, at_s: 0.5, robot: F1, duration_s: 0.5}]\n")
+    loaded = load_experiment(exp)
+    first = loaded.study.runs()[:1]
+    loaded.study.runs = lambda: first  # type: ignore[method-assign]  # one run is enough
+    summary = Runner(loaded, RunOptions(out=tmp_path / "o", progress=False)).run()
+    folder = tmp_path / "o" / summary["runs"][0]["folder"]
+    seen = [float(e["t"]) for e in _events(folder, "tracker_duplicate_id")]
+    assert seen and 0.5 <= min(seen) and max(seen) < 1.0 + 1e-9
+    assert not _events(folder, "safety_stale_pose")
+    measured = [float(r["measured"]) for r in _rows(folder, "states")
+                if r["robot"] == "F1" and 0.5 <= float(r["t"]) < 1.0]
+    assert measured and all(measured)

@@ -32,6 +32,21 @@ class CameraView:
     arena: Arena | None = None
 
 
+def _tracker_events(tracker: Tracker, source: Any) -> list[tuple[str, str, str]]:
+    """A marker id seen more than once since the last call: one event (the tracker kept the
+    copy nearest the robot's prediction, or refused them all)."""
+    seen = int(tracker.stats.get("duplicates", 0))
+    new, source._duplicates_seen = seen - source._duplicates_seen, seen
+    out = source.last_output
+    refused = sorted({mid for mid, why in (out.rejected if out is not None else [])
+                      if why == "duplicate id"})
+    if new <= 0:
+        return []
+    detail = (f"{new} frame(s) with a marker id seen twice; kept the copy nearest the robot's "
+              "prediction" + (f", refused id(s) {refused}" if refused else ""))
+    return [("", "tracker_duplicate_id", detail)]
+
+
 def _readings(out: TrackOutput) -> dict[str, dict[str, float]]:
     return {name: p.reading() for name, p in out.poses.items()}
 
@@ -47,10 +62,19 @@ class SyntheticCameraPoseSource(PoseSource):
         self.render_s = 0.0
         self.track_s = 0.0
         self.frames = 0
+        #: robots whose marker also lies on the table (a duplicate id for the tracker)
+        self.duplicate_markers: set[str] = set()
+        self._duplicates_seen = 0
+
+    def _duplicates(self) -> list[tuple[int, float, float]]:
+        xy = np.array(list(self.arena.corners.values()), dtype=float)
+        cx, cy = xy.mean(axis=0) if len(xy) else (0.0, 0.0)
+        return [(self.arena.robots[n].marker_id, float(cx), float(cy))
+                for n in sorted(self.duplicate_markers) if n in self.arena.robots]
 
     def read(self, t_s: float) -> dict[str, dict[str, float]]:
         t0 = time.perf_counter()
-        image = self.camera.render_world(self.arena, self.world)
+        image = self.camera.render_world(self.arena, self.world, self._duplicates())
         t1 = time.perf_counter()
         out = self.tracker.process(image, t_s)
         self.render_s += t1 - t0
@@ -58,6 +82,9 @@ class SyntheticCameraPoseSource(PoseSource):
         self.frames += 1
         self.last_image, self.last_output = image, out
         return _readings(out)
+
+    def drain_events(self) -> list[tuple[str, str, str]]:
+        return _tracker_events(self.tracker, self)
 
     def camera_view(self) -> CameraView | None:
         """The frame of the last ``read`` (None before the first)."""
@@ -76,6 +103,8 @@ class CapturePoseSource(PoseSource):
         self._last_index = -1
         self._last: dict[str, dict[str, float]] = {}
         self._view: CameraView | None = None
+        self._duplicates_seen = 0
+        self.last_output: TrackOutput | None = None
 
     def open(self) -> None:
         self.source.open()
@@ -91,6 +120,7 @@ class CapturePoseSource(PoseSource):
         t_frame = t_s - (time.monotonic() - frame.t_s)
         self._last_index = frame.index
         out = self.tracker.process(frame.image, t_frame)
+        self.last_output = out
         table = self.tracker.table_frame
         self._view = CameraView(t_frame, frame.image, out, self.tracker.camera,
                                 None if table is None else table.rvec,
@@ -101,6 +131,9 @@ class CapturePoseSource(PoseSource):
     def camera_view(self) -> CameraView | None:
         """The newest processed frame (None before the first)."""
         return self._view
+
+    def drain_events(self) -> list[tuple[str, str, str]]:
+        return _tracker_events(self.tracker, self)
 
 
 def auto_camera_pose(arena: Arena, model: CameraModel) -> tuple[list[float], list[float]]:

@@ -11,7 +11,7 @@ Poses come from a ``sim_backends.base.World`` (each plant's ``truth()``: robot c
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -258,11 +258,18 @@ class SyntheticCamera:
         """One frame of the arena with robots at ``poses`` ({name: {x_m, y_m, theta_rad}})."""
         return self.render_planes(self.scene_planes(arena, poses))
 
-    def render_world(self, arena: Arena, world: object) -> np.ndarray:
-        """One frame of a ``sim_backends.base.World``: every plant's ``truth()`` is a pose."""
+    def render_world(self, arena: Arena, world: object,
+                     extra: Sequence[tuple[int, float, float]] = ()) -> np.ndarray:
+        """One frame of a ``sim_backends.base.World``: every plant's ``truth()`` is a pose;
+        ``extra``: more markers lying on the table, ``(marker_id, x_m, y_m)`` (a stray copy of a
+        robot's marker, say)."""
         plants = getattr(world, "plants", {})
         poses = {name: plant.truth() for name, plant in plants.items()}
-        return self.render_scene(arena, {n: p for n, p in poses.items() if "x_m" in p})
+        planes = self.scene_planes(arena, {n: p for n, p in poses.items() if "x_m" in p})
+        size = min((r.size_m for r in arena.robots.values()), default=arena.corner_size_m)
+        planes[len(arena.corners):len(arena.corners)] = [
+            marker_plane(arena.dictionary_id(), i, x, y, size, 0.0, 0.0) for i, x, y in extra]
+        return self.render_planes(planes)
 
 
 def charuco_plane(board: cv2.aruco.CharucoBoard, rvec: np.ndarray, tvec: np.ndarray,
