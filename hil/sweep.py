@@ -540,7 +540,7 @@ def run_sweep(plan: SweepPlan, n_jobs: int = 1, scheduler: str | None = None,
     """Run every job of ``plan`` (pool, or Dask at ``scheduler``); the final ``sweep.json``."""
     head = {"sweep": plan.name, "experiment_file": str(plan.experiment.resolve()),
             "engine": "dask" if scheduler else "pool",
-            **({"scheduler": scheduler} if scheduler else {"jobs": n_jobs}),
+            **({"scheduler": scheduler} if scheduler else {"workers": n_jobs}),
             "seeds": plan.seeds, "set": {s.key: list(s.texts) for s in plan.settings},
             "variants": [{"name": v.name, "set": v.texts, "file": str(v.file)}
                          for v in plan.variants]}
@@ -626,8 +626,8 @@ def plot_sweep(sweep: dict[str, Any], path: Path) -> Path | None:
     """One figure: per metric, mean ± sd bars of every run (case-controller), a bar per
     variant; the seeds' values as dots."""
     agg = sweep.get("aggregate", {})
-    metrics = sorted({m for var in agg.values() for e in var["runs"].values()
-                      for m in e["metrics"]})
+    metrics = list(dict.fromkeys(m for var in agg.values() for e in var["runs"].values()
+                                 for m in e["metrics"]))
     labels = list(dict.fromkeys(r for var in agg.values() for r in var["runs"]))
     if not metrics or not labels:
         return None

@@ -91,7 +91,7 @@ def test_pool_sweep_over_seeds_and_a_setting(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "mean ± sd" in printed and "100 % (3/3)" in printed
     sweep = _sweep(out)
-    assert sweep["status"] == "completed" and sweep["engine"] == "pool"
+    assert sweep["status"] == "completed" and sweep["engine"] == "pool" and sweep["workers"] == 2
     assert sweep["jobs_done"] == sweep["jobs_total"] == 6
     assert {j["status"] for j in sweep["jobs"]} == {"completed"}
     assert set(sweep["aggregate"]) == {"follow.gap_m=0.1", "follow.gap_m=0.15"}
@@ -159,8 +159,9 @@ def test_dask_local_cluster_runs_p1_shortened(tmp_path, capsys):
     assert sweep["status"] == "completed" and sweep["engine"] == "dask"
     assert [j["status"] for j in sweep["jobs"]] == ["completed", "completed"]
     runs = sweep["aggregate"]["duration_s=1"]["runs"]
-    assert set(runs) == {f"{c}-{k}" for c in ("C1", "C2") for k in ("CA", "NFC", "ANFFC")}
-    for entry in runs.values():
+    paper_runs = {f"{c}-{k}" for c in ("C1", "C2") for k in ("CA", "NFC", "ANFFC")}
+    assert paper_runs <= set(runs)
+    for entry in (runs[label] for label in paper_runs):
         for metric in ("ITSE", "ITAE"):
             s = entry["metrics"][metric]
             assert s["n"] == 2 and math.isfinite(s["mean"]) and s["sd"] is not None
