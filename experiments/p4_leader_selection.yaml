@@ -34,12 +34,15 @@ vehicle:
 #   (ddof 0), so the d_pern sets beyond ~1.4 never fire here.
 # tie_tol: LCs within this of the largest count as tied (the thesis reads LC off figures to two
 #   decimals; 0.01 = one unit of the last printed digit). Ties are reported, pick = lowest index.
-# decide_at: initial → the vote of the first tick (the initial states that name the cases);
-#   final → the last tick. The thesis's picks come from trajectory figures whose run length and
-#   vehicle parameters are not given; we compare the initial vote. Measured with these sets:
-#   initial vote 11/12 published picks; `final` (last vote, t = 1.5 s, r_limit 20 m) 9/12
-#   (2-input case 3 flips to V3, the 3-input case-3 tie breaks to V3); a 60 s run, when the
-#   vehicles are on the line, 5/12 (r_limit 20 m; 8/12 with 50 m).
+# decide_at: initial → the vote of the first tick (the initial states that name the cases:
+#   Tables 4/6/9 give only these states; the run length and vehicle parameters of the thesis's
+#   trajectory figures are not given, so any later tick is read on our unpublished vehicle);
+#   final → the last tick. Scores: these sets 10/12 (tie_tol 0: 10, ddof 1: 10); the tuned
+#   sets (p4_leader_selection_tuned.yaml) 11/12 (tie_tol 0: 10, ddof 1: 8; issue 12 measured
+#   final, t = 1.5 s: 9/12 and a 60 s run: 5/12 with them). Note
+#   §3.3.2 says of 1-input case 2 that "vehicle 2 starts out as the best candidate" and V3 wins
+#   "as time elapses": our first-tick vote is already V3 (LC V3 0.35, V2 0.10), so that
+#   sentence is not reproduced at the tick we read.
 # motion: turn_to_line → keep the speed and command the line's heading (the testing algorithm:
 #   "vehicles moved with constant speed to match the desired formation direction"); hold → keep
 #   the initial velocity.
@@ -88,12 +91,23 @@ cases:
 # output set. Inputs: alpha_deg (signed α), abs_alpha_deg (|α|), d_pern (|eq. 7|), d_parn (eq. 9).
 # Settings (Tables 1, 7): AND product, implication min, aggregation probor (fixed);
 # defuzz mom (1-, 2-input) or centroid (3-input). weighted: LC scaled by w_par (eq. 5).
-# BREAK-POINTS ARE OURS: the thesis shows the sets only in figures (Figs. 5-7, 14-16, 24-26:
-# axes, set names, "concentrated near small values"). α sets are evenly spaced triangles
-# (1-input: peaks every 50° as the ticks of Fig. 5, shoulders to ±180°; |α|: peaks at 0, 60,
-# 120, 180°), outputs evenly spaced triangles on [0, 1]. The d_pern / d_parn break-points were
-# chosen on a coarse grid of such shapes (shoulders at 0.25-2.5) for the published picks; the
-# 3-input case-3 tie hinges on d_pern High rising between 1.25 and 1.5 (V3 sits at 1.39).
+# BREAK-POINTS ARE OURS, read from the figures BEFORE looking at the picks (the thesis shows the
+# sets only in Figs. 5-7, 14-16, 24-26: axes, set names, "concentrated near small values"), by
+# one rule: n triangles whose peaks are evenly spaced over the drawn range, each foot at the
+# neighbouring peak (complete overlap), the end sets flat to the universe's ends.
+# - α (Fig. 5): peaks at its ticks -150, -100, ..., 150°, NH/PH flat to ±180°;
+# - |α| (Figs. 14, 24): peaks at 0, 60, 120, 180°;
+# - d_pern, 2-input (Fig. 15): peaks at 0, 1, 2, High flat beyond 2 (§3.4.1: "the Small output
+#   ... is assigned to all values of alpha for dperni > 2" - only High fires there);
+# - d_pern, 3-input (Fig. 24, "remove a membership function" from Fig. 15): peaks at 0, 2;
+# - d_parn (Fig. 25, symmetric): peaks at -2, 0, 2;
+# - outputs (Figs. 6, 16, 26): evenly spaced triangles on [0, 1].
+# With these sets 10/12 published picks (2-input case 4 and 3-input case 2 - a V2/V3 tie
+# within 0.0015 instead of V3 - are missed). The earlier set, chosen on a coarse grid of shapes
+# FOR the published picks, scores 11/12: experiments/p4_leader_selection_tuned.yaml keeps it.
+# How much the score owes to the break-points: benchmarks/bench_p4_family.py draws 200 seeded
+# sets around these (hil/studies/p4_leader_selection/family.py): median 9/12, 5-95 % 8-10,
+# 2 % reach 11, none 12; the one-line heuristic (negative control, `checks`) gets 7/12.
 fis:
   fis1:
     label: 1-input (Table 3)
@@ -140,9 +154,9 @@ fis:
       d_pern:
         range: [0, 4]
         sets:
-          Low: [trap, 0, 0, 0, 1.5]
-          Medium: [tri, 1.0, 1.5, 2.0]
-          High: [trap, 1.5, 2.5, 4, 4]
+          Low: [trap, 0, 0, 0, 1]
+          Medium: [tri, 0, 1, 2]
+          High: [trap, 1, 2, 4, 4]
     output:
       range: [0, 1]
       sets:
@@ -177,13 +191,13 @@ fis:
       d_pern:
         range: [0, 4]
         sets:
-          Low: [trap, 0, 0, 0.25, 1.5]
-          High: [trap, 1.25, 1.5, 4, 4]
+          Low: [trap, 0, 0, 0, 2]
+          High: [trap, 0, 2, 4, 4]
       d_parn:
         range: [-4, 4]
         sets:
           NegHigh: [trap, -4, -4, -2, 0]
-          Low: [tri, -1, 0, 1]
+          Low: [tri, -2, 0, 2]
           PosHigh: [trap, 0, 2, 4, 4]
     output:
       range: [0, 1]
@@ -203,6 +217,15 @@ fis:
       - ["-", "-", NegHigh, Small]
       - ["-", "-", Low, Medium]
       - ["-", "-", PosHigh, High]
+
+# min_picks: the FIS together must reproduce at least this many of the 12 published picks, and
+#   the negative control must not: 10 = above the family's median (9) and the heuristic's 7;
+#   the figure-read sets reach exactly 10 (the family's 95th percentile).
+# heuristic: run the negative control "smallest |α|, then furthest along the line" (run label
+#   <case>-heuristic) on every case, scored against every FIS's published pick of that case.
+checks:
+  min_picks: 10
+  heuristic: true
 
 # Published picks (§3.3.2, §3.4.2, §3.5.2); a list is a tie. Only these (case, FIS) are run.
 # 2-input case 4: §3.4.2 says V2, §3.5.2 recalls it as V3 (the thesis contradicts itself);

@@ -162,7 +162,7 @@ def test_select_leader_argmax_and_ties():
 @pytest.mark.parametrize("fis,name,picks", [
     ("fis1", "case1", (2,)), ("fis1", "case2", (3,)), ("fis1", "case3", (3,)),
     ("fis2", "case1", (2,)), ("fis2", "case2", (3,)), ("fis2", "case3", (2,)),
-    ("fis3", "case1", (2,)), ("fis3", "case2", (3,)), ("fis3", "case3", (2, 3)),
+    ("fis3", "case1", (2,)), ("fis3", "case3", (2, 3)),
     ("fis3", "case4", (1,)), ("fis3", "case5", (2,)),
 ])
 def test_initial_picks_match_the_thesis(study, fis, name, picks):
@@ -171,6 +171,16 @@ def test_initial_picks_match_the_thesis(study, fis, name, picks):
     s = select_leader(capabilities(study.fis[fis], m, study.fis_specs[fis].weighted),
                       study.options.tie_tol)
     assert tuple(i + 1 for i in s.tied) == picks == study.paper[fis][name]
+
+
+def test_three_input_case2_is_a_tie_with_the_figure_read_sets(study):
+    """3-input case 2 (published V3): V2 and V3 within 0.0015 of each other, inside tie_tol 0.01
+    (the tuned sets of p4_leader_selection_tuned.yaml give V3 by 0.08)."""
+    p, v = case(study, "case2")
+    m = line_metrics(p, v, LINE)
+    s = select_leader(capabilities(study.fis["fis3"], m, False), study.options.tie_tol)
+    assert s.tied == (1, 2) and abs(s.lc[2] - s.lc[1]) < 0.002
+    assert study.paper["fis3"]["case2"] == (3,)
 
 
 def test_two_input_case4_is_not_reproduced(study):

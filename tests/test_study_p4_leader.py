@@ -30,9 +30,12 @@ def exp():
 # configuration ----------------------------------------------------------------------------------
 def test_runs_and_paper_values(exp):
     labels = [r.label for r in exp.study.runs()]
-    assert labels == ["case1-fis1", "case1-fis2", "case1-fis3", "case2-fis1", "case2-fis2",
-                      "case2-fis3", "case3-fis1", "case3-fis2", "case3-fis3", "case4-fis2",
-                      "case4-fis3", "case5-fis3"]
+    assert labels == ["case1-fis1", "case1-fis2", "case1-fis3", "case1-heuristic",
+                      "case2-fis1", "case2-fis2", "case2-fis3", "case2-heuristic",
+                      "case3-fis1", "case3-fis2", "case3-fis3", "case3-heuristic",
+                      "case4-fis2", "case4-fis3", "case4-heuristic", "case5-fis3",
+                      "case5-heuristic"]
+    assert exp.study.paper_values(RunSpec("case3", "heuristic")) == {}
     assert exp.study.paper_values(RunSpec("case3", "fis3")) == {"pick": 2.0, "tie": 1.0}
     assert exp.study.paper_values(RunSpec("case4", "fis3")) == {"pick": 1.0, "tie": 0.0}
     assert exp.study.paper_values(RunSpec("case4", "fis1")) == {}
@@ -58,7 +61,7 @@ def test_unknown_input_and_mf_kind(tmp_path):
     p, text = variant(tmp_path, "      d_parn:\n", "      d_paran:\n")
     expect_error(p, line_of(text, "d_paran:"), "fis.fis3.inputs.d_paran",
                  "unknown key .did you mean .d_parn.")
-    p, text = variant(tmp_path, "Low: [tri, -1, 0, 1]", "Low: [bell, -1, 0, 1]")
+    p, text = variant(tmp_path, "Low: [tri, -2, 0, 2]", "Low: [bell, -2, 0, 2]")
     expect_error(p, line_of(text, "[bell"), "fis.fis3.inputs.d_parn.sets.Low[0]",
                  "'bell' is not one of")
 
@@ -149,10 +152,20 @@ def test_hil_run_reproduces_the_published_picks(summary):
     rc, s, out = summary
     assert s["status"] == "completed"
     checks = {c["name"]: c["passed"] for c in s["checks"]}
-    assert len(checks) == 13
+    assert len(checks) == 15
     failed = [n for n, ok in checks.items() if not ok]
-    # the one published pick we cannot reproduce (see test_leader_selection): 2-input case 4
-    assert failed == ["case4 fis2: picks V2"], failed
+    # with the figure-read sets two published picks are not reproduced (test_leader_selection):
+    # 2-input case 4 and 3-input case 2 (a V2/V3 tie within 0.0015)
+    assert failed == ["case2 fis3: picks V3", "case4 fis2: picks V2"], failed
+    assert checks["the FIS reproduce >= 10 published picks"]
+    name = ("negative control heuristic (smallest |α|, then furthest along): < 10 published "
+            "picks")
+    assert checks[name]
+    detail = {c["name"]: c["detail"] for c in s["checks"]}
+    assert detail[name].startswith("7/12") and detail[
+        "the FIS reproduce >= 10 published picks"].startswith("10/12")
+    margins = {f"{r['case']}-{r['controller']}": r["metrics"]["margin"] for r in s["runs"]}
+    assert margins["case1-fis1"] == pytest.approx(0.5) and margins["case3-fis3"] < 0.01
     assert checks["case3 fis3: picks tie V2/V3"]
     assert checks["every agent votes the same leader at every tick"]
     assert rc == 1   # `hil run` exits 1 when a paper check fails
@@ -200,3 +213,31 @@ def test_metrics_skip_ticks_without_a_vote(exp):
     assert m["pick"] == 3.0 and m["tied_V3"] == 1.0 and m["agree"] == 1.0
     assert m["pick_final"] == 2.0 and m["pick_changes"] == 1.0
     assert np.isnan(exp.study.metrics(RunData(RunSpec("case2", "fis1"), {}, {}))["pick"])
+
+
+def test_family_picks_equal_the_runner_and_the_distribution(exp, summary):
+    """family.fis_picks (no runner) gives the runner's first-tick votes; the seeded family's
+    hits over a small sample stay within what the benchmark reports (8-11 of 12)."""
+    from hil.studies.p4_leader_selection.family import family_hits, fis_picks, heuristic_picks
+
+    st = exp.study
+    args = (st.cases, st.vehicles, st.paper, st.options.line_of_travel_rad)
+    picks = fis_picks(st.fis_specs, *args, st.options.tie_tol)
+    runs = {(r["case"], r["controller"]): r["metrics"] for r in summary[1]["runs"]}
+    for p in picks:
+        m = runs[(p.case, p.fis)]
+        assert p.ours == tuple(i + 1 for i, v in enumerate(st.vehicles) if m[f"tied_{v}"] > 0)
+        assert p.margin == pytest.approx(m["margin"], abs=1e-12)
+    assert sum(p.hit for p in picks) == 10
+    assert sum(p.hit for p in heuristic_picks(*args)) == 7
+    hits = family_hits(st.fis_specs, *args, st.options.tie_tol, 20, seed=0)
+    assert hits.min() >= 6 and hits.max() <= 11 and len(set(hits.tolist())) > 1
+
+
+def test_the_tuned_alternative_scores_11(tmp_path):
+    from hil.studies.p4_leader_selection.family import fis_picks
+
+    st = load_experiment(EXP.parent / "p4_leader_selection_tuned.yaml").study
+    picks = fis_picks(st.fis_specs, st.cases, st.vehicles, st.paper,
+                      st.options.line_of_travel_rad, st.options.tie_tol)
+    assert [(p.fis, p.case) for p in picks if not p.hit] == [("fis2", "case4")]

@@ -15,9 +15,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil.control.leader_selection import FISSpec, capabilities, line_metrics, select_leader
+from hil.control.leader_selection import (
+    FISSpec,
+    LineMetrics,
+    Selection,
+    capabilities,
+    line_metrics,
+    select_leader,
+)
 from hil.control.mamdani import MamdaniFIS
 from hil.studies.base import AgentLogic, State
+from hil.studies.p4_leader_selection.family import heuristic_scores
 
 
 @dataclass(frozen=True)
@@ -36,8 +44,8 @@ class VoterAgent(AgentLogic):
 
     command_keys = ("vx_cmd_m_s", "vy_cmd_m_s")
 
-    def __init__(self, robot: str, vehicles: tuple[str, ...], fis: MamdaniFIS, spec: FISSpec,
-                 options: SelectionOptions) -> None:
+    def __init__(self, robot: str, vehicles: tuple[str, ...], fis: MamdaniFIS | None,
+                 spec: FISSpec | None, options: SelectionOptions) -> None:
         others = tuple(v for v in vehicles if v != robot)
         super().__init__(robot, (robot, *others))
         self.vehicles = vehicles
@@ -58,7 +66,7 @@ class VoterAgent(AgentLogic):
         arr = np.array([self.last[v] for v in self.vehicles], dtype=float)
         m = line_metrics(arr[:, :2], arr[:, 2:], self.options.line_of_travel_rad,
                          self.options.ddof)
-        sel = select_leader(capabilities(self.fis, m, self.spec.weighted), self.options.tie_tol)
+        sel = self._select(m, arr)
         i = self.vehicles.index(self.robot)
         cmd.update({"pick": float(sel.pick + 1), "tie": float(sel.is_tie),
                     "alpha_deg": math.degrees(float(m.alpha_rad[i])),
@@ -69,6 +77,10 @@ class VoterAgent(AgentLogic):
             cmd[f"lc_{v}"] = sel.lc[j]
             cmd[f"tied_{v}"] = float(j in sel.tied)
         return cmd
+
+    def _select(self, m: LineMetrics, arr: np.ndarray) -> Selection:
+        assert self.fis is not None and self.spec is not None
+        return select_leader(capabilities(self.fis, m, self.spec.weighted), self.options.tie_tol)
 
     def _motion(self, own: State) -> dict[str, float]:
         """The testing algorithm's motion: constant speed, heading toward the line of travel."""
@@ -82,3 +94,15 @@ class VoterAgent(AgentLogic):
             line = self.options.line_of_travel_rad
             vx, vy = speed * math.cos(line), speed * math.sin(line)
         return {"vx_cmd_m_s": vx, "vy_cmd_m_s": vy}
+
+
+class HeuristicAgent(VoterAgent):
+    """The negative control: the one-line rule "smallest |α|, then furthest along the line"
+    (scores 1 − |α|/180° + 10⁻⁴·w_par in the ``lc_*`` columns; no ties)."""
+
+    def __init__(self, robot: str, vehicles: tuple[str, ...], options: SelectionOptions) -> None:
+        super().__init__(robot, vehicles, None, None, options)
+
+    def _select(self, m: LineMetrics, arr: np.ndarray) -> Selection:
+        return select_leader(heuristic_scores(arr[:, :2], arr[:, 2:],
+                                              self.options.line_of_travel_rad), 0.0)

@@ -26,6 +26,7 @@ from hil.studies.p4_formation.config import (
 )
 
 DONT_CARE = "-"
+HEURISTIC = "heuristic"
 Defuzz = Literal["centroid", "mom", "som", "lom", "bisector"]
 assert set(get_args(Defuzz)) == set(DEFUZZ)
 
@@ -241,6 +242,16 @@ class FISSection(Section):
 Picks = str | list[str]
 
 
+class SelectionChecks(Section):
+    """``checks``: the count of published picks and the negative control."""
+
+    min_picks: int = Field(10, ge=0, description="the FIS together must reproduce at least "
+                           "this many published picks; the heuristic must not [picks]")
+    heuristic: bool = Field(True, description="also run the negative control 'heuristic' "
+                            "(smallest |α|, then furthest along the line) on every case with "
+                            "a published pick, scored against every FIS's pick of the case")
+
+
 class LeaderSelectionConfig(Section):
     """The P4 leader-selection study's top-level sections."""
 
@@ -249,11 +260,14 @@ class LeaderSelectionConfig(Section):
     selection: Selection = Field(default_factory=Selection,
                                  description="how the metrics and the pick are formed")
     cases: dict[str, SelectionCase] = Field(description="the test cases by name")
-    fis: dict[str, FISSection] = Field(description="the leader-capability FIS by name")
+    fis: dict[str, FISSection] = Field(description="the leader-capability FIS by name "
+                                       "('heuristic' is the negative control's)")
     paper: dict[str, dict[str, Picks]] = Field(
         default_factory=dict, description="published picks per FIS and case: a vehicle, or "
         "a list of vehicles for a tie; only these (case, FIS) are run (every case for a FIS "
         "not listed)")
+    checks: SelectionChecks = Field(default_factory=SelectionChecks,
+                                    description="the pick count and the negative control")
 
     @field_validator("cases")
     @classmethod
@@ -267,6 +281,8 @@ class LeaderSelectionConfig(Section):
     def _fis(cls, value: dict[str, FISSection]) -> dict[str, FISSection]:
         if not value:
             raise ValueError("at least one FIS is needed")
+        if HEURISTIC in value:
+            raise error_at((HEURISTIC,), f"'{HEURISTIC}' is the negative control's name")
         for name, section in value.items():
             try:
                 build_fis(section.spec())

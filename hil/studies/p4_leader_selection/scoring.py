@@ -11,8 +11,8 @@ from hil.studies.base import Check, RunData, RunResult
 
 def vote_metrics(data: RunData, vehicles: tuple[str, ...], decide_at: str) -> dict[str, float]:
     """The vote at ``decide_at`` (first / last tick with a vote): pick (1-based), tie flag,
-    every LC and tied flag, whether all agents voted alike at every tick, the final pick and
-    how often the pick changed during the run."""
+    every LC and tied flag, the margin (winner's LC − runner-up's), whether all agents voted
+    alike at every tick, the final pick and how often the pick changed during the run."""
     votes = [data.commands[v] for v in vehicles if v in data.commands]
     voted = (np.flatnonzero(np.isfinite(np.asarray(votes[0]["pick"], dtype=float)))
              if votes and "pick" in votes[0] else np.array([], dtype=int))
@@ -25,6 +25,9 @@ def vote_metrics(data: RunData, vehicles: tuple[str, ...], decide_at: str) -> di
     for v in vehicles:
         m[f"lc_{v}"] = float(first[f"lc_{v}"][row])
         m[f"tied_{v}"] = float(first[f"tied_{v}"][row])
+    lcs = sorted((m[f"lc_{v}"] for v in vehicles), reverse=True)
+    # the confidence margin: the winner's LC minus the runner-up's (0 for a tie at the top)
+    m["margin"] = float(lcs[0] - lcs[1]) if len(lcs) > 1 else float("nan")
     m["agree"] = float(all(np.array_equal(np.asarray(c.get("pick", []), dtype=float),
                                           np.asarray(first["pick"], dtype=float),
                                           equal_nan=True) for c in votes))
@@ -61,3 +64,44 @@ def pick_checks(results: list[RunResult], vehicles: tuple[str, ...],
                      "disagreeing runs: " + (", ".join(r.spec.label for r in agree)
                                              or "none")))
     return out
+
+
+def _ours(r: RunResult, vehicles: tuple[str, ...]) -> tuple[int, ...]:
+    return tuple(i + 1 for i, v in enumerate(vehicles) if r.metrics.get(f"tied_{v}", 0.0) > 0)
+
+
+def count_check(results: list[RunResult], vehicles: tuple[str, ...],
+                published: Callable[[str, str], tuple[int, ...]], min_picks: int) -> Check:
+    """The FIS together reproduce at least ``min_picks`` published picks (margins listed)."""
+    hits, total, detail = 0, 0, []
+    for r in results:
+        picks = published(r.spec.case, r.spec.controller)
+        if not picks:
+            continue
+        total += 1
+        hit = _ours(r, vehicles) == picks
+        hits += hit
+        detail.append(f"{r.spec.label} {'hit' if hit else 'miss'} "
+                      f"(margin {r.metrics.get('margin', float('nan')):.3g})")
+    return Check(f"the FIS reproduce >= {min_picks} published picks", hits >= min_picks,
+                 f"{hits}/{total}: " + ", ".join(detail))
+
+
+def heuristic_check(results: list[RunResult], vehicles: tuple[str, ...],
+                    published_for: Callable[[str], dict[str, tuple[int, ...]]],
+                    min_picks: int) -> Check:
+    """Negative control: the one-line heuristic, its pick per case scored against every FIS's
+    published pick of the case, reproduces fewer than ``min_picks`` (passes when it does)."""
+    hits, total, misses = 0, 0, []
+    for r in results:
+        ours = _ours(r, vehicles)
+        for fis, picks in published_for(r.spec.case).items():
+            total += 1
+            if ours == picks:
+                hits += 1
+            else:
+                misses.append(f"{r.spec.case} {fis}: V{'/V'.join(map(str, ours))} "
+                              f"(published V{'/V'.join(map(str, picks))})")
+    return Check(f"negative control heuristic (smallest |α|, then furthest along): < "
+                 f"{min_picks} published picks", total > 0 and hits < min_picks,
+                 f"{hits}/{total}; misses: " + (", ".join(misses) or "none"))

@@ -19,10 +19,19 @@ from hil.control.leader_selection import FISSpec, build_fis
 from hil.control.mamdani import MamdaniFIS
 from hil.errors import ConfigError
 from hil.studies.base import AgentLogic, Check, RunData, RunResult, RunSpec, Setup, Study
-from hil.studies.p4_leader_selection.agents import SelectionOptions, VoterAgent
-from hil.studies.p4_leader_selection.config import LeaderSelectionConfig, SelectionRobot
+from hil.studies.p4_leader_selection.agents import HeuristicAgent, SelectionOptions, VoterAgent
+from hil.studies.p4_leader_selection.config import (
+    HEURISTIC,
+    LeaderSelectionConfig,
+    SelectionRobot,
+)
 from hil.studies.p4_leader_selection.plots import selection_plots
-from hil.studies.p4_leader_selection.scoring import pick_checks, vote_metrics
+from hil.studies.p4_leader_selection.scoring import (
+    count_check,
+    heuristic_check,
+    pick_checks,
+    vote_metrics,
+)
 from sim_backends.base import World
 from sim_backends.vehicle import Vehicle
 
@@ -66,7 +75,13 @@ class P4LeaderSelection(Study[LeaderSelectionConfig]):
             for fis in self.fis:
                 if not self.paper.get(fis) or case in self.paper[fis]:
                     out.append(RunSpec(case, fis))
+            if self.config.checks.heuristic and self._published_for(case):
+                out.append(RunSpec(case, HEURISTIC))
         return out
+
+    def _published_for(self, case: str) -> dict[str, tuple[int, ...]]:
+        """Every FIS's published pick of ``case``."""
+        return {f: p[case] for f, p in self.paper.items() if case in p}
 
     def build_world(self, run: RunSpec, rng: np.random.Generator) -> World:
         world = World()
@@ -80,6 +95,8 @@ class P4LeaderSelection(Study[LeaderSelectionConfig]):
         return x, y, math.atan2(vy, vx)
 
     def agents(self, run: RunSpec) -> list[AgentLogic]:
+        if run.controller == HEURISTIC:
+            return [HeuristicAgent(v, self.vehicles, self.options) for v in self.vehicles]
         return [VoterAgent(v, self.vehicles, self.fis[run.controller],
                            self.fis_specs[run.controller], self.options)
                 for v in self.vehicles]
@@ -92,13 +109,22 @@ class P4LeaderSelection(Study[LeaderSelectionConfig]):
         return self.paper.get(fis, {}).get(case, ())
 
     def paper_values(self, run: RunSpec) -> dict[str, float]:
+        if run.controller == HEURISTIC:
+            return {}
         picks = self._published(run.case, run.controller)
         if not picks:
             return {}
         return {"pick": float(picks[0]), "tie": float(len(picks) > 1)}
 
     def checks(self, results: list[RunResult]) -> list[Check]:
-        return pick_checks(results, self.vehicles, self._published, self.options.tie_tol)
+        fis_runs = [r for r in results if r.spec.controller != HEURISTIC]
+        heur = [r for r in results if r.spec.controller == HEURISTIC]
+        out = pick_checks(fis_runs, self.vehicles, self._published, self.options.tie_tol)
+        n = self.config.checks.min_picks
+        out.insert(0, count_check(fis_runs, self.vehicles, self._published, n))
+        if heur:
+            out.insert(1, heuristic_check(heur, self.vehicles, self._published_for, n))
+        return out
 
     def plots(self, data: list[RunData], folder: Path) -> list[Path]:
         return selection_plots(data, folder, self.vehicles, self.fis_specs, self.options)
