@@ -88,6 +88,10 @@ tunings:
 # implication, probor aggregation, centroid (Table 10).
 controllers:
   fuzzy: {elastic: false}
+  # Negative control: the Velocity FIS (Table 14) bypassed and the guard off, on the fast-leader
+  # cases. It must fail the claim the Velocity FIS exists for (|V_F| <= V_max before the guard:
+  # the guard check); its < 10 % result is printed in its check's detail.
+  no_velocity_fis: {velocity_fis: false, guard: false, negative_control: true, cases: [3a, 3b]}
 
 # Tables 15/16. Follower initial velocities are the same for both followers (the thesis').
 cases:
@@ -146,6 +150,13 @@ checks:
   max_pct: 10.0
   invariant_pairs: [[3a, 4a], [3b, 4b]]
   invariance_tol_pct: 0.01
+  # The guard (formation.guard) is our safety net: the Velocity FIS must keep |V_F| <= V_max on
+  # its own, so the guard may not act at all (it acts on 351-667 ticks when the Velocity FIS is
+  # bypassed).
+  max_guard_ticks: 0
+  # §4.2.1: "case 1a converges the fastest ... case 1b ... slightly slower ... 2a and 2b
+  # longer ... 3a, 3b, 4a, 4b even more time".
+  settle_order: [[1a], [1b], [2a, 2b], [3a, 4a, 3b, 4b]]
 
 # Table 17: final percent errors (%e_DR, %e_CR) per follower.
 paper:

@@ -87,6 +87,10 @@ tunings:
 # implication, probor aggregation, centroid (Table 10).
 controllers:
   fuzzy: {elastic: false}
+  # Negative control: the Velocity FIS (Table 14) bypassed and the guard off, on the fast-leader
+  # cases. It must fail the claim the Velocity FIS exists for (|V_F| <= V_max before the guard:
+  # the guard check); its < 10 % result is printed in its check's detail.
+  no_velocity_fis: {velocity_fis: false, guard: false, negative_control: true, cases: [3a, 3b]}
 
 # Table 18: the leader moves L_x = b t + L_x(0), L_y = (a/ω) sin(ωt) + L_y(0) (eqs. 35-37) with
 # b = min |V_L| and sqrt(b² + a²) = max |V_L| of the table's speed range.

@@ -28,11 +28,14 @@ def variant(tmp_path: Path, old: str, new: str) -> tuple[Path, str]:
 def test_runs_of_the_shipped_files():
     lin = load_experiment(LINEAR)
     assert [r.label for r in lin.study.runs()] == [
-        f"{c}-fuzzy" for c in ("1a", "2a", "3a", "4a", "1b", "2b", "3b", "4b")]
+        "1a-fuzzy", "2a-fuzzy", "3a-fuzzy", "3a-no_velocity_fis", "4a-fuzzy", "1b-fuzzy",
+        "2b-fuzzy", "3b-fuzzy", "3b-no_velocity_fis", "4b-fuzzy"]
     nl = load_experiment(NONLINEAR)
-    assert [r.case for r in nl.study.runs()] == ["1a", "3a", "1b", "3b"]
+    assert [r.label for r in nl.study.runs()] == [
+        "1a-fuzzy", "3a-fuzzy", "3a-no_velocity_fis", "1b-fuzzy", "3b-fuzzy",
+        "3b-no_velocity_fis"]
     rd = load_experiment(ROOT / "p4_formation_random_dt.yaml")
-    assert [r.case for r in rd.study.runs()] == ["1a", "3a"]
+    assert [r.label for r in rd.study.runs()] == ["1a-fuzzy", "3a-fuzzy", "3a-no_velocity_fis"]
     assert rd.setup.default_link.update_std_s == 0.5
     el = load_experiment(ROOT / "p4_formation_elastic.yaml")
     assert [r.label for r in el.study.runs()] == ["1a-elastic", "2a-elastic"]
@@ -226,8 +229,12 @@ def test_cli_runs_the_linear_file_and_every_check_passes(tmp_path):
     assert code == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed"
-    assert len(summary["runs"]) == 8
+    assert len(summary["runs"]) == 10    # 8 cases + the negative control on 3a, 3b
     assert all(c["passed"] for c in summary["checks"]), summary["checks"]
+    names = [c["name"] for c in summary["checks"]]
+    assert "negative control no_velocity_fis: |V_F| exceeds V_max without the Velocity FIS" \
+        in names and any("guard acts on <= 0" in n for n in names)
+    summary["runs"] = [r for r in summary["runs"] if r["controller"] == "fuzzy"]
     names = " ".join(c["name"] for c in summary["checks"])
     assert "4a = 3a" in names and "4b = 3b" in names and "< 10 %" in names
     m = {r["case"]: r["metrics"] for r in summary["runs"]}

@@ -284,17 +284,21 @@ class FormationCommand:
 
 def formation_command(fis: FormationFIS, follower_xy_m: tuple[float, float],
                       leader_xy_m: tuple[float, float], leader_v_m_s: tuple[float, float],
-                      fallback_heading_rad: float = 0.0, guard: bool = True) -> FormationCommand:
+                      fallback_heading_rad: float = 0.0, guard: bool = True,
+                      velocity_fis: bool = True) -> FormationCommand:
     """The follower's commanded velocity V_F = V_FDR û_DR + V_FCR,lim û_CR (table frame).
 
     ``guard``: if the Velocity FIS still leaves |V_F| > V_max (it trims V_FCR fuzzily), the CR
     part is scaled down to meet V_max exactly — our safety net, reported as ``guard_scale`` < 1.
+    ``velocity_fis`` False bypasses the Velocity FIS (V_FCR,lim = V_FCR: a negative control).
     """
     t = fis.tuning
     e_dr, e_cr, _, _ = leader_frame_errors(follower_xy_m, leader_xy_m, leader_v_m_s,
                                            t.dr_des_m, t.cr_des_m, fallback_heading_rad)
     v_l = math.hypot(*leader_v_m_s)
     v_fdr, v_fcr, v_lim = fis.components(e_dr, e_cr, v_l)
+    if not velocity_fis:
+        v_lim = v_fcr
     scale = 1.0
     vmax = t.v_max_m_s
     if guard and math.hypot(v_fdr, v_lim) > vmax:

@@ -79,9 +79,10 @@ class FollowerAgent(AgentLogic):
     command_keys = VELOCITY
 
     def __init__(self, robot: str, leader: str, fis: FormationFIS, recompute: str,
-                 guard: bool) -> None:
+                 guard: bool, velocity_fis: bool = True) -> None:
         super().__init__(robot, (robot, leader))
         self.leader, self.fis, self.recompute, self.guard = leader, fis, recompute, guard
+        self.velocity_fis = velocity_fis
         self.last_leader_tick: float | None = None
         self.held: dict[str, float] | None = None
 
@@ -98,7 +99,8 @@ class FollowerAgent(AgentLogic):
             c = formation_command(self.fis, (float(own["x_m"]), float(own["y_m"])),
                                   (float(lead["x_m"]), float(lead["y_m"])),
                                   (float(lead["vx_m_s"]), float(lead["vy_m_s"])),
-                                  float(lead.get("heading_rad", 0.0)), guard=self.guard)
+                                  float(lead.get("heading_rad", 0.0)), guard=self.guard,
+                                  velocity_fis=self.velocity_fis)
             self.held = {"vx_cmd_m_s": c.vx_m_s, "vy_cmd_m_s": c.vy_m_s, "e_dr_m": c.e_dr_m,
                          "e_cr_m": c.e_cr_m, "v_fdr_m_s": c.v_fdr_m_s,
                          "v_fcr_m_s": c.v_fcr_m_s, "v_fcr_lim_m_s": c.v_fcr_limited_m_s,

@@ -185,6 +185,14 @@ class ControllerSection(Section):
 
     elastic: bool = Field(False, description="the elasticity feature (Table 23: DR rules "
                           "11/18/25 one set lower, NZ error sets without overlap)")
+    velocity_fis: bool = Field(True, description="false: bypass the Velocity FIS (Table 14), "
+                               "V_FCR goes out unlimited (a negative control)")
+    guard: bool | None = Field(None, description="the |V_F| guard for this controller "
+                               "(default: formation.guard)")
+    negative_control: bool = Field(False, description="a broken controller the checks must "
+                                   "reject: scored by its own checks, not the paper's")
+    cases: list[str] | None = Field(None, description="run only on these cases (default: "
+                                    "every case)")
 
 
 # cases ---------------------------------------------------------------------------------------
@@ -292,6 +300,13 @@ class Checks(Section):
         "invariance; pairs with a case not run are skipped)"))
     invariance_tol_pct: float = Field(0.01, gt=0, description="the largest difference of the "
                                       "percent errors within a pair [percent points]")
+    max_guard_ticks: int = Field(0, ge=0, description="the |V_F| guard may act on at most "
+                                 "this many ticks per follower and run (the Velocity FIS, not "
+                                 "the guard, keeps |V_F| <= V_max) [ticks]")
+    settle_order: list[list[str]] = Field(default_factory=list, description=(
+        "groups of cases in the order the thesis says they converge (each group's slowest "
+        "follower settles, below max_pct for good, before the next group's fastest); cases not "
+        "run are skipped"))
 
     @field_validator("invariant_pairs")
     @classmethod

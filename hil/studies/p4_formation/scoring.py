@@ -3,13 +3,16 @@
 Metrics: final percent errors %e_DR = |e_DR|/|DR_des|·100, %e_CR = |e_CR|/|CR_des|·100 (eqs.
 15–16) per follower at the last recorded tick (true states), plus the absolute errors [m], how
 far the leader's vehicle strays from its path, the leader updates a follower received and how
-often the guard trimmed a command.
+often the guard trimmed a command; the pre-guard speed |(V_FDR, V_FCR,lim)| (what the Velocity
+FIS left, before our safety net); the settling times: the first instant after which %e_DR,
+%e_CR (and both) stay below ``max_pct`` to the end of the run (inf: not settled).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -59,16 +62,58 @@ def command_metrics(cmd: Mapping[str, np.ndarray], f: str, period_s: float) -> d
     if "guard_scale" in cmd and len(cmd["guard_scale"]) > 0:
         # how often the safety net had to trim the CR part (the Velocity FIS did not)
         out[f"{f}_guard_acted"] = float(np.sum(np.asarray(cmd["guard_scale"]) < 1 - 1e-9))
+    if "v_fdr_m_s" in cmd and len(cmd["v_fdr_m_s"]) > 0:
+        # the speed the Velocity FIS left, before the guard (the signal the claim is about)
+        pre = np.hypot(np.asarray(cmd["v_fdr_m_s"], dtype=float),
+                       np.asarray(cmd["v_fcr_lim_m_s"], dtype=float))
+        out[f"{f}_speed_pre_guard_max_m_s"] = float(np.nanmax(pre)) if np.isfinite(
+            pre).any() else float("nan")
     if "vx_cmd_m_s" in cmd and len(cmd["vx_cmd_m_s"]) > 0:
         out[f"{f}_cmd_speed_max_m_s"] = float(np.max(np.hypot(cmd["vx_cmd_m_s"],
                                                               cmd["vy_cmd_m_s"])))
     return out
 
 
+def _settled_at(t: np.ndarray, pct: np.ndarray, max_pct: float) -> float:
+    """The first instant after which ``pct`` stays below ``max_pct`` (inf: never)."""
+    bad = np.flatnonzero(~(pct < max_pct))
+    if bad.size == 0:
+        return float(t[0])
+    return float(t[bad[-1] + 1]) if bad[-1] + 1 < len(t) else math.inf
+
+
+def settle_times(data: RunData, leader: str, followers: Mapping[str, Desired],
+                 max_pct: float) -> dict[str, float]:
+    """Per follower: when %e_DR, %e_CR and both first stay below ``max_pct`` [s]."""
+    lead = data.states[leader]
+    out: dict[str, float] = {}
+    for f, d in followers.items():
+        tab = data.states[f]
+        ticks, i, j = np.intersect1d(lead["tick"], tab["tick"], return_indices=True)
+        if ticks.size == 0:
+            continue
+        u_angle = np.arctan2(lead["vy_m_s"][i], lead["vx_m_s"][i])
+        if "heading_rad" in lead:   # a leader at rest: its heading (as leader_frame_errors)
+            still = np.hypot(lead["vx_m_s"][i], lead["vy_m_s"][i]) <= 1e-9
+            u_angle = np.where(still, lead["heading_rad"][i], u_angle)
+        rx, ry = tab["x_m"][j] - lead["x_m"][i], tab["y_m"][j] - lead["y_m"][i]
+        dr = rx * np.cos(u_angle) + ry * np.sin(u_angle)
+        cr = -rx * np.sin(u_angle) + ry * np.cos(u_angle)
+        dr_pct = np.abs(d.dr_des_m - dr) / abs(d.dr_des_m) * 100.0
+        cr_pct = np.abs(d.cr_des_m - cr) / abs(d.cr_des_m) * 100.0
+        t = np.asarray(tab["t"], dtype=float)[j]
+        out[f"{f}_dr_settle_s"] = _settled_at(t, dr_pct, max_pct)
+        out[f"{f}_cr_settle_s"] = _settled_at(t, cr_pct, max_pct)
+        out[f"{f}_settle_s"] = _settled_at(t, np.maximum(dr_pct, cr_pct), max_pct)
+    return out
+
+
 def formation_metrics(data: RunData, leader: str, followers: Mapping[str, Desired],
-                      motion: LeaderMotion | None, period_s: float) -> dict[str, float]:
+                      motion: LeaderMotion | None, period_s: float,
+                      max_pct: float = 10.0) -> dict[str, float]:
     """Every metric of one run (``motion``: the leader's path, None if the case is unknown)."""
     out = final_errors(data, leader, followers)
+    out.update(settle_times(data, leader, followers, max_pct))
     lead = data.states[leader]
     if motion is not None and len(lead["t"]) > 0:
         # the leader's vehicle tracks the case's path through its own dynamics
@@ -133,3 +178,89 @@ def speed_limit_checks(results: list[RunResult], followers: Mapping[str, Desired
             vmax_ok = vmax_ok and s <= vmax * (1 + 1e-9)
         checks.append(Check(f"{f}: commanded |V_F| <= V_max", vmax_ok, ", ".join(detail)))
     return checks
+
+
+def _of(results: list[RunResult], controller: str) -> list[RunResult]:
+    return [r for r in results if r.spec.controller == controller]
+
+
+def guard_check(results: list[RunResult], followers: Mapping[str, Desired], controller: str,
+                max_ticks: int) -> Check:
+    """The guard (our |V_F| safety net) acts on at most ``max_ticks`` ticks per follower: the
+    Velocity FIS, not the guard, keeps the speed (the pre-guard speed is in the detail)."""
+    runs = _of(results, controller)
+    worst, detail = 0.0, []
+    for r in runs:
+        acted = [r.metrics.get(f"{f}_guard_acted", math.inf) for f in followers]
+        pre = max(r.metrics.get(f"{f}_speed_pre_guard_max_m_s", math.nan) for f in followers)
+        worst = max(worst, *acted)
+        detail.append(f"{r.spec.case} {max(acted):g} ticks (pre-guard |V_F| {pre:.4g})")
+    return Check(f"{controller}: the |V_F| guard acts on <= {max_ticks} ticks (the Velocity "
+                 "FIS keeps |V_F| <= V_max)", bool(runs) and worst <= max_ticks,
+                 ", ".join(detail))
+
+
+def settle_order_check(results: list[RunResult], followers: Mapping[str, Desired],
+                       controller: str, order: list[list[str]]) -> Check:
+    """Groups of cases settle in the thesis's order (§4.2.1: 1a fastest, then 1b, 2x, 3x/4x)."""
+    by = {r.spec.case: r for r in _of(results, controller)}
+    spans = []
+    for group in order:
+        times = [max(by[c].metrics.get(f"{f}_settle_s", math.inf) for f in followers)
+                 for c in group if c in by]
+        if times:
+            spans.append((group, min(times), max(times)))
+    ok = (bool(spans) and all(math.isfinite(hi) for _, _, hi in spans)
+          and all(a[2] < b[1] for a, b in zip(spans, spans[1:], strict=False)))
+    text = " < ".join(f"{'/'.join(g)} {lo:.0f}-{hi:.0f} s" for g, lo, hi in spans)
+    return Check(f"{controller}: the cases settle (< max_pct for good) in the thesis's order",
+                 ok, text)
+
+
+def dr_lag_check(results: list[RunResult], followers: Mapping[str, Desired],
+                 paper: Mapping[str, Mapping[str, Any]]) -> Check | None:
+    """Where the thesis's larger final error is >= 1 % and tenfold the other, ours is on the same
+    axis (Table 17: the fast-leader cases keep a DR error ≈ 5.6 % with CR small); None when
+    no published pair qualifies. The settling times
+    per axis (which of DR/CR lags in time) are in the detail: the thesis gives them only as
+    figures."""
+    ok, detail, lag = True, [], []
+    for r in results:
+        for f in followers:
+            p = paper.get(r.spec.case, {}).get(f)
+            if p is None:
+                continue
+            d, c = r.metrics.get(f"{f}_dr_pct", math.nan), r.metrics.get(f"{f}_cr_pct", math.nan)
+            lag.append(f"{r.spec.label} {f} DR {r.metrics.get(f'{f}_dr_settle_s', math.nan):.0f}"
+                       f"/CR {r.metrics.get(f'{f}_cr_settle_s', math.nan):.0f} s")
+            big, small = max(p.dr_pct, p.cr_pct), min(p.dr_pct, p.cr_pct)
+            if big < 1.0 or big < 10 * small:   # no clear pattern in the thesis's numbers
+                continue
+            same = (p.dr_pct > p.cr_pct) == (d > c)
+            ok = ok and same
+            detail.append(f"{r.spec.label} {f}: thesis DR {p.dr_pct:g}/CR {p.cr_pct:g} %, ours "
+                          f"{d:.3g}/{c:.3g} %{'' if same else ' (other axis)'}")
+    if not detail:
+        return None
+    return Check("the larger final error is on the thesis's axis (where it is >= 1 % and "
+                 "tenfold the other)", ok,
+                 "; ".join(detail) + ". Settling per axis: " + ", ".join(lag))
+
+
+def negative_speed_check(results: list[RunResult], followers: Mapping[str, Desired],
+                         controller: str, v_max_of_case: Callable[[str], float]) -> Check:
+    """The negative control (Velocity FIS bypassed): the pre-guard |V_F| exceeds V_max, i.e. the
+    guard check would catch it. Its < max_pct result is in the detail."""
+    runs = _of(results, controller)
+    over, detail = False, []
+    for r in runs:
+        vmax = v_max_of_case(r.spec.case)
+        pre = max(r.metrics.get(f"{f}_speed_pre_guard_max_m_s", 0.0) for f in followers)
+        acted = max(r.metrics.get(f"{f}_guard_acted", 0.0) for f in followers)
+        pct = max(r.metrics.get(f"{f}_{a}_pct", math.inf) for f in followers
+                  for a in ("dr", "cr"))
+        over = over or pre > vmax * (1 + 1e-6)
+        detail.append(f"{r.spec.case} pre-guard |V_F| {pre:.4g}/{vmax:g} on "
+                      f"{acted:g} guarded ticks, final worst {pct:.3g} %")
+    return Check(f"negative control {controller}: |V_F| exceeds V_max without the Velocity FIS",
+                 bool(runs) and over, ", ".join(detail))

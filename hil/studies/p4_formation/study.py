@@ -24,8 +24,12 @@ from hil.studies.p4_formation.config import Case, P4FormationConfig, P4Robot
 from hil.studies.p4_formation.plots import dr_cr_plot, path_plots
 from hil.studies.p4_formation.scoring import (
     below_max_check,
+    dr_lag_check,
     formation_metrics,
+    guard_check,
     invariance_checks,
+    negative_speed_check,
+    settle_order_check,
     speed_limit_checks,
 )
 from sim_backends.base import World
@@ -69,13 +73,23 @@ class P4Formation(Study[P4FormationConfig]):
         self.tunings: dict[str, Tuning] = {n: t.tuning() for n, t in config.tunings.items()}
         self.paths: dict[str, LeaderMotion] = {c: s.leader.path() for c, s in self.cases.items()}
         self.vehicle = config.vehicle.model_dump()
+        for k, ctrl in config.controllers.items():
+            for c in ctrl.cases or ():
+                if c not in config.cases:
+                    raise ConfigError(f"unknown case '{c}' ({', '.join(config.cases)})",
+                                      field=f"controllers.{k}.cases")
 
     def _controllers(self, case: Case) -> list[str]:
         return list(self.config.controllers) if case.controllers is None else case.controllers
 
     # runs and world ----------------------------------------------------------------------
     def runs(self) -> list[RunSpec]:
-        return [RunSpec(c, k) for c, spec in self.cases.items() for k in self._controllers(spec)]
+        ctrl = self.config.controllers
+        return [RunSpec(c, k) for c, spec in self.cases.items() for k in self._controllers(spec)
+                if c in (ctrl[k].cases or self.cases)]
+
+    def _paper_controllers(self) -> list[str]:
+        return [k for k, c in self.config.controllers.items() if not c.negative_control]
 
     def build_world(self, run: RunSpec, rng: np.random.Generator) -> World:
         case, path = self.cases[run.case], self.paths[run.case]
@@ -111,15 +125,18 @@ class P4Formation(Study[P4FormationConfig]):
         f = self.config.formation
         out: list[AgentLogic] = [LeaderAgent(self.leader, self.paths[run.case],
                                              self.setup.period_s)]
+        ctrl = self.config.controllers[run.controller]
+        guard = f.guard if ctrl.guard is None else ctrl.guard
         for name in self.followers:
             out.append(FollowerAgent(name, self.leader, self.fis(run.case, run.controller, name),
-                                     f.recompute, f.guard))
+                                     f.recompute, guard, ctrl.velocity_fis))
         return out
 
     # results -----------------------------------------------------------------------------
     def metrics(self, data: RunData) -> dict[str, float]:
         return formation_metrics(data, self.leader, self.followers,
-                                 self.paths.get(data.spec.case), self.setup.period_s)
+                                 self.paths.get(data.spec.case), self.setup.period_s,
+                                 self.config.checks.max_pct)
 
     def paper_values(self, run: RunSpec) -> dict[str, float]:
         out: dict[str, float] = {}
@@ -129,12 +146,31 @@ class P4Formation(Study[P4FormationConfig]):
         return out
 
     def checks(self, results: list[RunResult]) -> list[Check]:
+        """The paper's claims on the paper's controllers; each negative control's own checks
+        (the claim its broken equation must fail, stated so that it passes when it does)."""
         c = self.config.checks
-        return [below_max_check(results, self.followers, c.max_pct),
-                *invariance_checks(results, self.followers, c.invariant_pairs,
-                                   list(self.config.controllers), c.invariance_tol_pct),
-                *speed_limit_checks(results, self.followers,
-                                    lambda case: self.tunings[self.cases[case].tuning].v_max_m_s)]
+        ctrl = self.config.controllers
+        paper = [r for r in results if not ctrl[r.spec.controller].negative_control]
+        out = [below_max_check(paper, self.followers, c.max_pct),
+               *invariance_checks(paper, self.followers, c.invariant_pairs,
+                                  self._paper_controllers(), c.invariance_tol_pct),
+               *speed_limit_checks(paper, self.followers, self._v_max)]
+        ran = {r.spec.controller for r in results}
+        for k in self._paper_controllers():
+            if k in ran:
+                out.append(guard_check(paper, self.followers, k, c.max_guard_ticks))
+            if k in ran and c.settle_order:
+                out.append(settle_order_check(paper, self.followers, k, c.settle_order))
+        lag = dr_lag_check(paper, self.followers, self.config.paper)
+        if lag is not None:
+            out.append(lag)
+        for k, spec in ctrl.items():
+            if spec.negative_control and k in ran:
+                out.append(negative_speed_check(results, self.followers, k, self._v_max))
+        return out
+
+    def _v_max(self, case: str) -> float:
+        return self.tunings[self.cases[case].tuning].v_max_m_s
 
     def plots(self, data: list[RunData], folder: Path) -> list[Path]:
         return [*path_plots(data, folder, self.leader), dr_cr_plot(data, folder, self.followers)]
