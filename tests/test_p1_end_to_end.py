@@ -98,7 +98,7 @@ def test_report_regenerates_from_the_recording(p1_runs, tmp_path):
     for png in copy.glob("*.png"):
         png.unlink()
     before = json.loads((copy / "summary.json").read_text())
-    assert main(["report", str(copy)]) == 0
+    assert main(["report", str(copy)]) == 1      # the failing checks, as in the run
     after = json.loads((copy / "summary.json").read_text())
     assert [r["metrics"] for r in after["runs"]] == [r["metrics"] for r in before["runs"]]
     assert after["checks"] == before["checks"]
