@@ -17,6 +17,7 @@ import math
 import os
 import re
 import signal
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -275,11 +276,15 @@ def run_job(job: Job) -> dict[str, Any]:
     it. A bus port taken by another job between its probe and its use is retried once."""
     if job.stop_file and Path(job.stop_file).exists():
         return {"status": "cancelled", "runs": [], "checks": [], "wall_time_s": 0.0}
-    result = _run_once(job, overwrite=False)
-    if result["status"] == "failed" and _port_clash(result):
-        result = _run_once(job, overwrite=True)
-        result["retried"] = True
-    return result
+    _BUSY.set()
+    try:
+        result = _run_once(job, overwrite=False)
+        if result["status"] == "failed" and _port_clash(result):
+            result = _run_once(job, overwrite=True)
+            result["retried"] = True
+        return result
+    finally:
+        _BUSY.clear()
 
 
 def _port_clash(result: dict[str, Any]) -> bool:
@@ -384,7 +389,9 @@ class SweepRecord:
 
     def write(self, status: str) -> dict[str, Any]:
         counts = _counts_of(j["status"] for j in self.jobs)
-        data = {**self.head, "status": status, "jobs_total": len(self.jobs),
+        data = {**self.head, "status": status,
+                **({"pid": os.getpid()} if status == "running" else {}),
+                "jobs_total": len(self.jobs),
                 "jobs_done": self.done(), "job_status": counts,
                 "wall_time_s": round(time.perf_counter() - self.t0, 3),
                 "aggregate": aggregate(self.jobs), "jobs": self.jobs}
@@ -402,11 +409,29 @@ def _counts_of(items: Iterable[str]) -> dict[str, int]:
 OnResult = Callable[[Job, dict[str, Any]], None]
 
 
+_BUSY = threading.Event()  # a pool worker is inside a job
+
+
 def _worker_init() -> None:
     """A pool worker: its own process group (a terminal's Ctrl-C reaches the sweep, which
-    forwards it once), SIGINT ignored between jobs (the runner installs its own in a run)."""
+    forwards it once), SIGINT ignored between jobs (the runner installs its own in a run), and
+    a watch on the sweep: if it dies (SIGKILL), the job's run is stopped cleanly and the worker
+    leaves (a pool's worker would otherwise wait for work forever)."""
     os.setpgrp()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True,
+                     name="hil-sweep-orphan-watch").start()
+
+
+def _watch_parent(parent: int, poll_s: float = 0.5, grace_s: float = 60.0) -> None:
+    while os.getppid() == parent:
+        time.sleep(poll_s)
+    if _BUSY.is_set():
+        os.kill(os.getpid(), signal.SIGINT)  # the runner stops every robot, records the stop
+        deadline = time.monotonic() + grace_s
+        while _BUSY.is_set() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    os._exit(1)
 
 
 def _failed(exc: BaseException) -> dict[str, Any]:

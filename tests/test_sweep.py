@@ -144,6 +144,41 @@ def test_sweep_json_says_which_jobs_are_done_when_stopped(tmp_path):
         "rms_gap_error_m"]["n"] == len(done)
 
 
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return True
+    return "State:\tZ" in state
+
+
+def test_a_killed_sweep_leaves_a_valid_file_and_no_worker_behind(tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "sweep", str(EXAMPLE),
+                             "--seeds", "1..30", "--jobs", "1", "--out", str(out),
+                             "--no-plots"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        try:
+            if _sweep(out)["jobs_done"] >= 1:
+                break
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.1)
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()
+    assert children, "the pool's worker"
+    proc.kill()
+    proc.wait(timeout=10)
+    sweep = _sweep(out)  # valid JSON, saying which jobs are done, and whose process it was
+    assert sweep["status"] == "running" and sweep["pid"] == proc.pid
+    assert 1 <= sweep["jobs_done"] < 30
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not all(_gone(int(c)) for c in children):
+        time.sleep(0.2)
+    assert all(_gone(int(c)) for c in children), "a worker outlived its sweep"
+
+
 # ------------------------------------------------------------------------- a Dask cluster
 def test_dask_local_cluster_runs_p1_shortened(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
