@@ -23,96 +23,124 @@ A marker whose side has too few edge points keeps its detector corners.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
 from vision.camera_model import CameraModel
-from vision.table_frame import UNDISTORT_CRITERIA
 
 _ALONG = np.linspace(0.2, 0.8, 11)  # positions along each side (fraction of its length)
+_STEPS = 13  # samples per profile
 REACH_MODULES = 0.5  # profiles reach this far to either side of an edge [modules]
 COARSE_PASS_BELOW_PX = 5.0  # a coarse pass first for markers with smaller modules [px]
-
-
-def _edge_points(gray: np.ndarray, corners: np.ndarray, modules: int, reach: float,
-                 steps: int = 13, min_contrast: float = 12.0) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-pixel edge points (M×4×A×2, image pixels) and their validity (M×4×A)."""
-    side = corners[:, [1, 2, 3, 0]] - corners  # side i: corner i → i+1, M×4×2
-    length = np.sqrt((side * side).sum(axis=2))
-    # corners run clockwise in the image (y down): the inside is to the right of a→b
-    n_in = np.stack([-side[..., 1], side[..., 0]], axis=-1) / np.maximum(length, 1e-9)[..., None]
-    half = reach * length / modules  # profile half-length [px], M×4
-    off = half[..., None] * np.linspace(-1.0, 1.0, steps)  # M×4×S, along the inward normal
-    base = corners[:, :, None, :] + _ALONG[:, None] * side[:, :, None, :]  # M×4×A×2
-    mx = (base[..., 0, None] + off[:, :, None, :] * n_in[:, :, None, None, 0]).astype(np.float32)
-    my = (base[..., 1, None] + off[:, :, None, :] * n_in[:, :, None, None, 1]).astype(np.float32)
-    vals = cv2.remap(gray, mx.reshape(1, -1), my.reshape(1, -1), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE).reshape(mx.shape).astype(np.float32)
-    # vals: M×4×A×S (uint8 from the image: widened before any sum)
-    light = vals[..., :2].mean(axis=(2, 3))  # outside: quiet zone, M×4
-    dark = vals[..., -2:].mean(axis=(2, 3))  # inside: black border
-    contrast = light - dark
-    # a step from light to dark at e has integral (e − off₀)·contrast over the profile (above the
-    # dark level), whatever the (blur) shape of the transition: trapezoid rule over the samples
-    area = vals.sum(axis=-1) - 0.5 * (vals[..., 0] + vals[..., -1]) - (steps - 1) * dark[..., None]
-    step = 2 * half / (steps - 1)
-    o = -half[..., None] + (step / np.where(contrast > 0, contrast, 1.0))[..., None] * area
-    ok = (contrast >= min_contrast)[..., None] & (np.abs(o) < half[..., None])
-    return base + o[..., None] * n_in[:, :, None, :], ok
-
-
-def _fit_lines(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Total-least-squares lines through weighted points: (centroid M×4×2, direction M×4×2)."""
-    x, y = p[..., 0], p[..., 1]
-    sw = np.maximum(w.sum(axis=-1), 1e-12)
-    wx, wy = w * x, w * y
-    mx, my = wx.sum(axis=-1) / sw, wy.sum(axis=-1) / sw
-    sxx = (wx * x).sum(axis=-1) / sw - mx * mx
-    syy = (wy * y).sum(axis=-1) / sw - my * my
-    sxy = (wx * y).sum(axis=-1) / sw - mx * my
-    ang = 0.5 * np.arctan2(2 * sxy, sxx - syy)
-    return np.stack([mx, my], axis=-1), np.stack([np.cos(ang), np.sin(ang)], axis=-1)
-
-
+OUTLIER_PX = 0.5  # edge points further than this off their side's first line are dropped
+#: undistortPoints of the edge points: 6 fixed iterations leave < 1e-5 px with a webcam's mild
+#: distortion (the table frame's 10 cost twice the time for nothing an edge point could show)
+EDGE_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT, 6, 0.0)
+_NEXT = [1, 2, 3, 0]
 _PREV = [3, 0, 1, 2]
+_ZERO3 = np.zeros(3)
 
 
-def _intersect(c: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Corner i = side i−1 ∩ side i (side i runs from corner i to corner i+1)."""
-    c0, d0 = c[:, _PREV], d[:, _PREV]
-    # c0 + s d0 = c + r d  →  s = ((c − c0) × d) / (d0 × d)
-    det = d0[..., 0] * d[..., 1] - d0[..., 1] * d[..., 0]
-    rhs = c - c0
-    s = (rhs[..., 0] * d[..., 1] - rhs[..., 1] * d[..., 0]) / np.where(det == 0, 1e-12, det)
-    return c0 + s[..., None] * d0
+@lru_cache(maxsize=16)
+def _templates(reach_per_side: float) -> tuple[np.ndarray, np.ndarray]:
+    """A frame's sampling as one product, one ``cv2.remap`` and one matrix product, whatever its
+    number of markers (points are complex numbers x + iy below).
+
+    ``tpl`` (A·S): sample s of profile a of the side from corner c along v lies at
+    c + tpl·v, tpl = along[a] + i·off[s]·r (i·v: v turned toward the inside, same length; r the
+    profiles' half-length per side length). ``stat`` (A·S × 1+A): the samples times it give the
+    side's contrast (light − dark: the means of the outer two and the inner two samples of all
+    its profiles) and, per profile, the trapezoid sum above the dark level times 2/(S − 1)."""
+    a, s = len(_ALONG), _STEPS
+    off = np.linspace(-1.0, 1.0, s)
+    tpl = np.repeat(_ALONG, s) + 1j * np.tile(off * reach_per_side, a)
+    stat = np.zeros((a, s, 1 + a))
+    stat[:, :2, 0] = 1.0 / (2 * a)
+    stat[:, -2:, 0] = -1.0 / (2 * a)
+    trap = np.full(s, 2.0 / (s - 1))
+    trap[[0, -1]] *= 0.5
+    for k in range(a):
+        stat[k, :, 1 + k] = trap
+    stat[:, -2:, 1:] -= 1.0 / a  # − (S − 1)·dark, times 2/(S − 1)
+    tpl.setflags(write=False)
+    stat.setflags(write=False)
+    return tpl, stat.reshape(a * s, 1 + a)
 
 
-def _refine_pass(gray: np.ndarray, cur: np.ndarray, modules: int, camera: CameraModel | None,
+def _edge_points(gray: np.ndarray, z: np.ndarray, modules: int, reach: float,
+                 min_contrast: float = 12.0) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel edge points (complex, image pixels, K×A for the K = 4M sides of the M markers
+    with corners ``z`` (complex, M×4)) and their validity (K×A)."""
+    r = reach / modules
+    tpl, stat = _templates(r)
+    c = z.reshape(-1)
+    v = (z[:, _NEXT] - z).reshape(-1)  # side i: corner i → i+1
+    # corners run clockwise in the image (y down): the inside is to the right of a→b, i·v
+    maps = (c[:, None] + v[:, None] * tpl).astype(np.complex64)
+    vals = cv2.remap(gray, maps.view(np.float32).reshape(len(c), len(tpl), 2), None,
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # K × A·S, uint8
+    st = vals.astype(np.float64) @ stat
+    # a step from light to dark at e has integral (e − off₀)·contrast over the profile (above the
+    # dark level), whatever the (blur) shape of the transition: trapezoid rule over the samples;
+    # u: the edge's offset along the inward normal, in profile half-lengths
+    contrast = st[:, :1]
+    u = st[:, 1:] / np.where(contrast > 0, contrast, 1.0) - 1.0
+    ok = (contrast >= min_contrast) & (np.abs(u) < 1.0)
+    return c[:, None] + (_ALONG + 1j * r * np.where(ok, u, 0.0)) * v[:, None], ok
+
+
+def _fit_lines(q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Total-least-squares lines through weighted points (complex q, weights w, K×A): centroid
+    (K), unit direction (K) and the points relative to the centroid (K×A)."""
+    m = (w * q).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-12)
+    e = q - m[:, None]
+    s2 = (w * e * e).sum(axis=1)  # Σw(x − y)² + 2iΣwxy: twice the major axis' angle
+    return m, np.sqrt(s2 / np.maximum(np.abs(s2), 1e-300)), e
+
+
+def _intersect(m: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Corner i = side i−1 ∩ side i (side i runs from corner i to corner i+1), complex M×4."""
+    m0, d0 = m[:, _PREV], d[:, _PREV]
+    # m0 + s d0 = m + r d  →  s = ((m − m0) × d) / (d0 × d), a × b = Im(conj(a)·b)
+    det = (d0.conj() * d).imag
+    s = ((m - m0).conj() * d).imag / np.where(det == 0, 1e-12, det)
+    return m0 + s * d0
+
+
+def _refine_pass(gray: np.ndarray, z: np.ndarray, modules: int, camera: CameraModel | None,
                  reach: float, final: bool) -> tuple[np.ndarray, np.ndarray]:
-    """One pass: new corners (M×4×2, image pixels) and whether each marker had enough points."""
-    pts, ok = _edge_points(gray, cur, modules, reach)
-    if camera is not None and final:
-        flat = cv2.undistortPoints(pts.reshape(-1, 1, 2), camera.camera_matrix,
-                                   camera.dist_coeffs, None, None, None, UNDISTORT_CRITERIA)
-        q = flat.reshape(pts.shape) * camera.fx  # normalised, scaled to about pixels
+    """One pass: new corners (complex M×4, image pixels) and whether each marker had enough
+    edge points."""
+    pts, ok = _edge_points(gray, z, modules, reach)
+    undistort = camera is not None and final
+    if undistort:
+        assert camera is not None
+        flat = cv2.undistortPoints(pts.view(np.float64).reshape(-1, 1, 2), camera.camera_matrix,
+                                   camera.dist_coeffs, None, None, None, EDGE_UNDISTORT_CRITERIA)
+        q = flat.reshape(len(pts), -1).view(np.complex128) * camera.fx  # about pixels
     else:
         q = pts  # a coarse pass only centres the profiles: image pixels are close enough
     w = ok.astype(np.float64)
-    c, d = _fit_lines(q, w)
+    m, d, e = _fit_lines(q, w)
     if final:
-        # one pass of outlier rejection: edge points more than 0.5 px off their side's line
-        e = q - c[..., None, :]
-        r = np.abs(d[..., None, 0] * e[..., 1] - d[..., None, 1] * e[..., 0])
-        w = (ok & (r <= 0.5)).astype(np.float64)
-        c, d = _fit_lines(q, w)
-    enough = (w.sum(axis=-1) >= 5).all(axis=-1)
-    corner_q = _intersect(c, d)
-    if camera is not None and final:
-        n = corner_q.reshape(-1, 2) / camera.fx
-        obj = np.column_stack([n, np.ones(len(n))]).reshape(-1, 1, 3)
-        img, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), camera.camera_matrix,
+        # one pass of outlier rejection: edge points more than OUTLIER_PX off their side's line
+        # (refitted only if there are any: without, the fit could not change)
+        far = ok & (np.abs((e * d.conj()[:, None]).imag) > OUTLIER_PX)
+        if far.any():
+            w = (ok & ~far).astype(np.float64)
+            m, d, _ = _fit_lines(q, w)
+    n = len(z)
+    enough = (w.sum(axis=1) >= 5).reshape(n, 4).all(axis=1)
+    corner_q = _intersect(m.reshape(n, 4), d.reshape(n, 4))
+    if undistort:
+        assert camera is not None
+        obj = np.ones((4 * n, 1, 3))
+        obj[:, 0, :2] = (corner_q / camera.fx).view(np.float64).reshape(-1, 2)
+        img, _ = cv2.projectPoints(obj, _ZERO3, _ZERO3, camera.camera_matrix,
                                    camera.dist_coeffs)
-        return img.reshape(cur.shape), enough
+        return img.reshape(n, 8).view(np.complex128), enough
     return corner_q, enough
 
 
@@ -122,19 +150,20 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray | list[np.ndarray], mod
     """Refined corners (M×4×2, image pixels) of markers ``corners`` (M×4×2 or a list of 4×2);
     ``modules``: cells per side, border included (6 for 4×4 markers). Markers with modules
     under ``coarse_below_px`` pixels get a coarse pass first (their detector corners can be off
-    by a third of the profile's reach)."""
-    start = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+    by a third of the profile's reach). All markers of a frame are refined together: one
+    ``cv2.remap`` for every profile, then array operations over all sides."""
+    start = np.ascontiguousarray(corners, dtype=np.float64).reshape(-1, 4, 2)
     if len(start) == 0:
         return start
-    sides = start[:, [1, 2, 3, 0]] - start
-    side_px = np.sqrt((sides * sides).sum(axis=-1)).mean(axis=-1)
-    cur = start.copy()
-    small = side_px / modules < coarse_below_px
+    z0 = start.view(np.complex128)[..., 0]  # M×4, x + iy
+    module_px = np.abs(z0[:, _NEXT] - z0).mean(axis=1) / modules
+    z = z0
+    small = module_px < coarse_below_px
     if small.any():
-        coarse, enough = _refine_pass(gray, start[small], modules, camera, reach, final=False)
-        cur[small] = np.where(enough[:, None, None], coarse, start[small])
-    new, enough = _refine_pass(gray, cur, modules, camera, reach, final=True)
-    moved2 = ((new - start) ** 2).sum(axis=-1).max(axis=-1)
+        coarse, enough = _refine_pass(gray, z0[small], modules, camera, reach, final=False)
+        z = z0.copy()
+        z[small] = np.where(enough[:, None], coarse, z0[small])
+    new, enough = _refine_pass(gray, z, modules, camera, reach, final=True)
     # a refinement moving a corner by more than a module (or to NaN) is not trusted
-    good = enough & (moved2 < (side_px / modules) ** 2)
-    return np.where(good[:, None, None], new, start)
+    good = enough & (np.abs(new - z0).max(axis=1) < module_px)
+    return np.where(good[:, None], new, z0).view(np.float64).reshape(-1, 4, 2)

@@ -74,8 +74,17 @@ class TrackOutput:
 
 
 CORNER_REFINEMENTS = ("edge", "subpix", "none")
-#: corner markers that moved less than this since the table frame was solved keep it [px]
+#: corner markers whose corners moved less than this on average since the table frame was solved
+#: keep it [px]: the mean, not the largest, as the noise of the 16 corners alone moves the largest
+#: by ~0.1-0.2 px from frame to frame (on the reference renders; the mean by ~0.05 px), while a
+#: camera that moved shifts them all
 SAME_VIEW_PX = 0.1
+#: rows times a marker's 4 table-frame corners: its 4 sides (corner i → i+1), its centre, its up
+#: vector (mean of the left and right sides, toward corners 0-1) and right vector (mean of the
+#: top and bottom sides)
+_MARKER_ROWS = np.array([[-1, 1, 0, 0], [0, -1, 1, 0], [0, 0, -1, 1], [1, 0, 0, -1],
+                         [0.25, 0.25, 0.25, 0.25], [0.5, 0.5, -0.5, -0.5],
+                         [-0.5, 0.5, 0.5, -0.5]])
 
 
 def make_detector(dictionary: int, refinement: str = "edge",
@@ -129,33 +138,42 @@ class MarkerDetector:
         return list(found), ids_arr
 
 
+Vec3 = tuple[float, float, float]
+
+
 class AlphaBeta:
-    """Constant-velocity alpha-beta filter on (x, y, unwrapped heading)."""
+    """Constant-velocity alpha-beta filter on (x, y, unwrapped heading) (plain floats: three
+    numbers are cheaper in Python than in numpy)."""
 
     def __init__(self, alpha: float, beta: float) -> None:
         self.alpha, self.beta = alpha, beta
-        self.x: np.ndarray | None = None
-        self.v = np.zeros(3)
+        self.x: Vec3 | None = None
+        self.v: Vec3 = (0.0, 0.0, 0.0)
         self.t_s = 0.0
         self.t_meas_s = -math.inf
 
-    def predict(self, t_s: float, coast: bool) -> np.ndarray:
+    def predict(self, t_s: float, coast: bool) -> Vec3:
         assert self.x is not None
+        if not coast:
+            return self.x
         dt = t_s - self.t_s
-        return self.x + self.v * dt if coast else self.x.copy()
+        (x, y, h), (vx, vy, vh) = self.x, self.v
+        return x + vx * dt, y + vy * dt, h + vh * dt
 
-    def update(self, t_s: float, z: np.ndarray, reset: bool) -> None:
+    def update(self, t_s: float, z: Vec3, reset: bool) -> None:
         if self.x is None or reset:
-            self.x, self.v, self.t_s, self.t_meas_s = z.copy(), np.zeros(3), t_s, t_s
+            self.x, self.v, self.t_s, self.t_meas_s = z, (0.0, 0.0, 0.0), t_s, t_s
             return
         dt = t_s - self.t_s
-        z = z.copy()
-        pred = self.x + self.v * dt
-        z[2] = pred[2] + math.remainder(z[2] - pred[2], math.tau)
-        r = z - pred
-        self.x = pred + self.alpha * r
+        px, py, ph = self.predict(t_s, coast=True)
+        rx, ry = z[0] - px, z[1] - py
+        rh = (ph + math.remainder(z[2] - ph, math.tau)) - ph
+        a = self.alpha
+        self.x = px + a * rx, py + a * ry, ph + a * rh
         if dt > 1e-9:
-            self.v = self.v + (self.beta / dt) * r
+            b = self.beta / dt
+            vx, vy, vh = self.v
+            self.v = vx + b * rx, vy + b * ry, vh + b * rh
         self.t_s = self.t_meas_s = t_s
 
 
@@ -183,14 +201,15 @@ class Tracker:
         self._filters = {r.name: AlphaBeta(self.options.alpha, self.options.beta)
                          for r in arena.robots.values()}
         self._warned_no_height = False
-        self._frame_obs: dict[int, np.ndarray] = {}
+        self._frame_obs: dict[int, np.ndarray] = {}  # corner markers the frame was solved from
+        self._frame_obs_px = np.empty((0, 2))  # ... their corners, in the dict's order
         self.stats = {"frames": 0, "duplicates": 0, "not_whitelisted": 0, "bad_size": 0,
                       "gated": 0}
 
     def detect(self, image: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
         return self.markers.detect(image)
 
-    def _prediction(self, name: str, t_s: float) -> np.ndarray | None:
+    def _prediction(self, name: str, t_s: float) -> Vec3 | None:
         f = self._filters[name]
         if f.x is None:
             return None
@@ -202,11 +221,11 @@ class Tracker:
         out = TrackOutput(t_s)
         corners, ids = self.detect(image)
         by_id: dict[int, list[np.ndarray]] = {}
-        for c, i in zip(corners, ids, strict=True):
-            if int(i) not in self._whitelist:
+        for c, i in zip(corners, ids.tolist(), strict=True):
+            if i not in self._whitelist:
                 self.stats["not_whitelisted"] += 1
                 continue
-            by_id.setdefault(int(i), []).append(c)
+            by_id.setdefault(i, []).append(c)
 
         chosen: dict[int, np.ndarray] = {}
         for mid, found in by_id.items():
@@ -230,6 +249,7 @@ class Tracker:
                 if frame is not None:
                     self.table_frame = frame
                     self._frame_obs = obs
+                    self._frame_obs_px = np.concatenate(list(obs.values()))
         out.table_frame_ok = self.table_frame is not None
 
         if self.table_frame is not None:
@@ -251,7 +271,7 @@ class Tracker:
                     out.rejected.append((mid, "jump beyond gate"))
                     continue
                 out.measured[robot.name] = meas
-                self._filters[robot.name].update(t_s, np.array(meas), reset=lost)
+                self._filters[robot.name].update(t_s, meas, reset=lost)
 
         o = self.options
         for name, f in self._filters.items():
@@ -270,12 +290,13 @@ class Tracker:
         return out
 
     def _same_view(self, obs: dict[int, np.ndarray]) -> bool:
-        """The corner markers the frame was last solved from, each within ``SAME_VIEW_PX``:
-        re-solving would give the same frame within the noise."""
+        """The corner markers the frame was last solved from, their corners within
+        ``SAME_VIEW_PX`` on average: re-solving would give the same frame within the noise."""
         last = self._frame_obs
         if self.table_frame is None or obs.keys() != last.keys():
             return False
-        return all(float(np.abs(c - last[i]).max()) < SAME_VIEW_PX for i, c in obs.items())
+        d = np.concatenate([obs[i] for i in last]) - self._frame_obs_px
+        return float(np.hypot(d[:, 0], d[:, 1]).mean()) < SAME_VIEW_PX
 
     def _resolve_duplicate(self, mid: int, found: list[np.ndarray], t_s: float) \
             -> np.ndarray | None:
@@ -312,15 +333,13 @@ class Tracker:
                         "(positions read too far from the camera's nadir)", max(heights_m))
             self._warned_no_height = True
         n = len(corners_px)
-        z = np.repeat(np.asarray(heights_m, dtype=np.float64), 4)
+        z = np.repeat(heights_m, 4)
         p = frame.image_to_table(np.concatenate(corners_px), z).reshape(n, 4, 2)
-        sides = np.linalg.norm(p - p[:, [1, 2, 3, 0]], axis=2)
-        bad = np.any(np.abs(sides / np.asarray(sizes_m)[:, None] - 1.0)
-                     > self.options.max_size_error, axis=1)
-        centre = p.mean(axis=1)
-        up = 0.5 * ((p[:, 0] - p[:, 3]) + (p[:, 1] - p[:, 2]))
-        right = 0.5 * ((p[:, 1] - p[:, 0]) + (p[:, 2] - p[:, 3]))
-        v = up + np.column_stack([-right[:, 1], right[:, 0]])  # right rotated +90° is up
-        heading = np.arctan2(v[:, 1], v[:, 0])
-        return [None if bad[k] else (float(centre[k, 0]), float(centre[k, 1]),
-                                     float(heading[k])) for k in range(n)]
+        g = _MARKER_ROWS @ p  # n × 7 × 2: sides, centre, up, right
+        sides = np.hypot(g[:, :4, 0], g[:, :4, 1])
+        bad = (np.abs(sides / np.asarray(sizes_m)[:, None] - 1.0)
+               > self.options.max_size_error).any(axis=1).tolist()
+        # heading of up + right rotated +90° (which is up too)
+        heading = np.arctan2(g[:, 5, 1] + g[:, 6, 0], g[:, 5, 0] - g[:, 6, 1]).tolist()
+        cx, cy = g[:, 4, 0].tolist(), g[:, 4, 1].tolist()
+        return [None if bad[k] else (cx[k], cy[k], heading[k]) for k in range(n)]
