@@ -239,11 +239,13 @@ def make_variants(original: Path, settings: Sequence[Setting], out: Path) -> lis
 
 
 def _invalid(path: Path) -> bool:
-    """An earlier sweep that never started (its input was bad): nothing to keep."""
+    """An earlier sweep that ended before any job (bad input, no scheduler): nothing to keep."""
     import json
 
     try:
-        return bool(json.loads(path.read_text(encoding="utf-8")).get("status") == "invalid")
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        return bool(doc.get("status") == "invalid" or
+                    (doc.get("status") == "failed" and doc.get("jobs_done") == 0))
     except (OSError, ValueError, AttributeError):
         return False
 

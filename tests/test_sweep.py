@@ -80,6 +80,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert "period_s: must be > 0" in err
     assert _sweep(Path(out))["status"] == "invalid"  # a sweep that never started, said so
     assert not (tmp_path / "s" / "period_s=-1" / "seed-1").exists()
+    # the invalid sweep is replaced without --overwrite; no scheduler there: exit 2
+    assert main([*base, "--seeds", "1", "--scheduler", "tcp://127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("hil: error: --scheduler tcp://127.0.0.1:1: cannot reach")
 
 
 # ------------------------------------------------------------------------- the local pool
