@@ -31,24 +31,26 @@ def _movement(ax: Any, d: RunData, t: np.ndarray, tabs: Tables, names: Sequence[
         k = int(np.argmin(np.abs(t - ts)))
         pts = np.array([[tabs[n]["x_m"][k], tabs[n]["y_m"][k]] for n in names])
         ax.plot(pts[:, 0], pts[:, 1], "s", color="0.4", ms=3)
-        ax.annotate(f"{t[k]:g}s", pts[0], fontsize=6, color="0.4")
-    ax.set_title(f"{d.spec.case} ({d.spec.controller}): group movement "
-                 "(dashed: references)")
-    ax.set_xlabel("X (m)")
-    ax.set_ylabel("Y (m)")
+        ax.annotate(f"{t[k]:g} s", pts[-1], xytext=(5, -5), textcoords="offset points",
+                    ha="left", va="top", fontsize=6, color="0.3")
+    ax.set_title("group movement (dashed: reference lines; ■: group every snapshot)",
+                 fontsize=9)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
     ax.axis("equal")
     ax.legend(fontsize=7)
 
 
 def _errors(axes: Any, t: np.ndarray, tabs: Tables, names: Sequence[str],
             colors: Mapping[str, str]) -> None:
-    for col, (key, label) in enumerate((("ex_m", "X"), ("ey_m", "Y"))):
+    for col, (key, label) in enumerate((("ex_m", "x"), ("ey_m", "y"))):
         ax = axes[0][1] if col == 0 else axes[1][0]
         for n in names:
             ax.plot(t, tabs[n][key], color=colors.get(n), label=n)
         ax.axhline(0, color="0.7", lw=0.6)
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel(f"{label}-axis error (m)")
+        ax.set_title(f"{label}-axis formation error", fontsize=9)
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(f"e_{label} [m]")
         ax.legend(fontsize=7)
 
 
@@ -60,8 +62,9 @@ def _distances(ax: Any, t: np.ndarray, tabs: Tables, names: Sequence[str], ds: f
             ax.plot(t, dist, lw=1, label=f"{names[i]}-{names[j]}")
     ax.axhline(ds, color="k", ls=":", label=f"d_s = {ds:g} m")
     ax.set_yscale("log")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("pairwise distance (m)")
+    ax.set_title("pairwise distances against the safety distance", fontsize=9)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("distance [m]")
     ax.legend(fontsize=7, ncol=2)
 
 
@@ -84,6 +87,7 @@ def consensus_plots(data: list[RunData], folder: Path, names: Sequence[str],
         _movement(axes[0][0], d, t, tabs, names, lines, colors, snapshots_s)
         _errors(axes, t, tabs, names, colors)
         _distances(axes[1][1], t, tabs, names, safety_distance_m.get(d.spec.controller, 0.0))
+        fig.suptitle(f"P2 {d.spec.case}, {d.spec.controller}")
         fig.tight_layout()
         p = folder / f"p2_{d.spec.case}_{d.spec.controller}.png"
         fig.savefig(p, dpi=90)

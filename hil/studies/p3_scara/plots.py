@@ -45,7 +45,8 @@ def tracking_figure(runs: list[RunData], robot: str, ref: SineReference) -> Any:
     """Figs. 8, 9, 13: desired (solid) and actual (dashed) per joint and controller."""
     import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(len(runs), 2, figsize=(10, 2.6 * len(runs)), squeeze=False)
+    fig, axs = plt.subplots(len(runs), 2, figsize=(10, 2.6 * len(runs)), squeeze=False,
+                            sharex=True)
     for row, d in enumerate(runs):
         s = d.states[robot]
         t = s["t"]
@@ -60,6 +61,7 @@ def tracking_figure(runs: list[RunData], robot: str, ref: SineReference) -> Any:
     axs[-1][0].set_xlabel("t [s]")
     axs[-1][1].set_xlabel("t [s]")
     axs[0][0].legend()
+    fig.suptitle("joint tracking: desired (solid) and actual (dashed)")
     return fig
 
 
@@ -85,7 +87,8 @@ def torques_figure(runs: list[RunData], robot: str) -> Any:
     """Figs. 11, 12, 15-17: torques (total, and the ANFC's fuzzy / feed-forward parts)."""
     import matplotlib.pyplot as plt
 
-    fig, axs = plt.subplots(len(runs), 2, figsize=(10, 2.6 * len(runs)), squeeze=False)
+    fig, axs = plt.subplots(len(runs), 2, figsize=(10, 2.6 * len(runs)), squeeze=False,
+                            sharex=True)
     for row, d in enumerate(runs):
         c = d.commands.get(robot, {})
         for j in range(2):
@@ -102,6 +105,9 @@ def torques_figure(runs: list[RunData], robot: str) -> Any:
             ax.set_ylabel("τ [N·m]")
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize=7)
+    axs[-1][0].set_xlabel("t [s]")
+    axs[-1][1].set_xlabel("t [s]")
+    fig.suptitle("joint torques")
     return fig
 
 
