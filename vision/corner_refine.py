@@ -45,17 +45,20 @@ _ZERO3 = np.zeros(3)
 
 @lru_cache(maxsize=16)
 def _templates(reach_per_side: float) -> tuple[np.ndarray, np.ndarray]:
-    """A frame's sampling as one product, one ``cv2.remap`` and one matrix product, whatever its
-    number of markers (points are complex numbers x + iy below).
+    """A frame's sampling as one matrix product, one ``cv2.remap`` and one more matrix product,
+    whatever its number of markers (points are complex numbers x + iy below).
 
-    ``tpl`` (A·S): sample s of profile a of the side from corner c along v lies at
-    c + tpl·v, tpl = along[a] + i·off[s]·r (i·v: v turned toward the inside, same length; r the
-    profiles' half-length per side length). ``stat`` (A·S × 1+A): the samples times it give the
-    side's contrast (light − dark: the means of the outer two and the inner two samples of all
-    its profiles) and, per profile, the trapezoid sum above the dark level times 2/(S − 1)."""
+    ``tpl`` (2 × A·S+A): [c, v] times it gives the samples of the side from corner c along v,
+    then its profiles' centres: sample s of profile a lies at c + (along[a] + i·off[s]·r)·v
+    (i·v: v turned toward the inside, same length; r the profiles' half-length per side length),
+    the centre at c + along[a]·v. ``stat`` (A·S × 1+A): the samples times it give the side's
+    contrast (light − dark: the means of the outer two and the inner two samples of all its
+    profiles) and, per profile, the trapezoid sum above the dark level times 2/(S − 1)."""
     a, s = len(_ALONG), _STEPS
     off = np.linspace(-1.0, 1.0, s)
-    tpl = np.repeat(_ALONG, s) + 1j * np.tile(off * reach_per_side, a)
+    tpl = np.ones((2, a * s + a), dtype=np.complex128)
+    tpl[1, :a * s] = np.repeat(_ALONG, s) + 1j * np.tile(off * reach_per_side, a)
+    tpl[1, a * s:] = _ALONG
     stat = np.zeros((a, s, 1 + a))
     stat[:, :2, 0] = 1.0 / (2 * a)
     stat[:, -2:, 0] = -1.0 / (2 * a)
@@ -75,20 +78,24 @@ def _edge_points(gray: np.ndarray, z: np.ndarray, modules: int, reach: float,
     with corners ``z`` (complex, M×4)) and their validity (K×A)."""
     r = reach / modules
     tpl, stat = _templates(r)
-    c = z.reshape(-1)
-    v = (z[:, _NEXT] - z).reshape(-1)  # side i: corner i → i+1
+    k, n = 4 * len(z), len(stat)
+    sides = np.empty((len(z), 4, 2), dtype=np.complex128)  # per side: first corner, vector
+    sides[..., 0] = z
     # corners run clockwise in the image (y down): the inside is to the right of a→b, i·v
-    maps = (c[:, None] + v[:, None] * tpl).astype(np.complex64)
-    vals = cv2.remap(gray, maps.view(np.float32).reshape(len(c), len(tpl), 2), None,
-                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)  # K × A·S, uint8
-    st = vals.astype(np.float64) @ stat
+    np.subtract(z[:, _NEXT], z, out=sides[..., 1])  # side i: corner i → i+1
+    cv = sides.reshape(k, 2)
+    p = cv @ tpl  # K × (A·S samples, A profile centres)
+    maps = p[:, :n].astype(np.complex64).view(np.float32).reshape(k, n, 2)
+    vals = cv2.remap(gray, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    st = vals.astype(np.float64) @ stat  # K × (contrast, A offsets)
     # a step from light to dark at e has integral (e − off₀)·contrast over the profile (above the
     # dark level), whatever the (blur) shape of the transition: trapezoid rule over the samples;
-    # u: the edge's offset along the inward normal, in profile half-lengths
+    # u: the edge's offset along the inward normal, in profile half-lengths (a contrast under
+    # min_contrast marks the side's points invalid whatever the offsets)
     contrast = st[:, :1]
-    u = st[:, 1:] / np.where(contrast > 0, contrast, 1.0) - 1.0
+    u = st[:, 1:] / np.maximum(contrast, min_contrast) - 1.0
     ok = (contrast >= min_contrast) & (np.abs(u) < 1.0)
-    return c[:, None] + (_ALONG + 1j * r * np.where(ok, u, 0.0)) * v[:, None], ok
+    return p[:, n:] + np.where(ok, u, 0.0) * (1j * r * cv[:, 1:]), ok
 
 
 def _fit_lines(q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -115,11 +122,14 @@ def _refine_pass(gray: np.ndarray, z: np.ndarray, modules: int, camera: CameraMo
     edge points."""
     pts, ok = _edge_points(gray, z, modules, reach)
     undistort = camera is not None and final
+    outlier = OUTLIER_PX
     if undistort:
         assert camera is not None
-        flat = cv2.undistortPoints(pts.view(np.float64).reshape(-1, 1, 2), camera.camera_matrix,
-                                   camera.dist_coeffs, None, None, None, EDGE_UNDISTORT_CRITERIA)
-        q = flat.reshape(len(pts), -1).view(np.complex128) * camera.fx  # about pixels
+        # normalised image coordinates (about pixels / fx)
+        q = cv2.undistortPoints(pts.view(np.float64).reshape(-1, 1, 2), camera.camera_matrix,
+                                camera.dist_coeffs, None, None, None, EDGE_UNDISTORT_CRITERIA
+                                ).reshape(len(pts), -1).view(np.complex128)
+        outlier /= camera.fx
     else:
         q = pts  # a coarse pass only centres the profiles: image pixels are close enough
     w = ok.astype(np.float64)
@@ -127,7 +137,7 @@ def _refine_pass(gray: np.ndarray, z: np.ndarray, modules: int, camera: CameraMo
     if final:
         # one pass of outlier rejection: edge points more than OUTLIER_PX off their side's line
         # (refitted only if there are any: without, the fit could not change)
-        far = ok & (np.abs((e * d.conj()[:, None]).imag) > OUTLIER_PX)
+        far = ok & (np.abs((e * d.conj()[:, None]).imag) > outlier)
         if far.any():
             w = (ok & ~far).astype(np.float64)
             m, d, _ = _fit_lines(q, w)
@@ -136,8 +146,8 @@ def _refine_pass(gray: np.ndarray, z: np.ndarray, modules: int, camera: CameraMo
     corner_q = _intersect(m.reshape(n, 4), d.reshape(n, 4))
     if undistort:
         assert camera is not None
-        obj = np.ones((4 * n, 1, 3))
-        obj[:, 0, :2] = (corner_q / camera.fx).view(np.float64).reshape(-1, 2)
+        obj = np.ones((4 * n, 3))
+        obj[:, :2] = corner_q.view(np.float64).reshape(-1, 2)
         img, _ = cv2.projectPoints(obj, _ZERO3, _ZERO3, camera.camera_matrix,
                                    camera.dist_coeffs)
         return img.reshape(n, 8).view(np.complex128), enough
