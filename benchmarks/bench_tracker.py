@@ -11,7 +11,10 @@ and with OpenCV's default 0.3-module window.
 Time (1280×720 and 640×480, single thread): the tracker (default options) against raw
 ``ArucoDetector.detectMarkers`` built with the tracker's own detector parameters, interleaved
 frame by frame in the same run (the order alternates each rep); the ratio of the two per rep,
-reported as median and spread (min-max) over reps. Rendering is not timed.
+reported as median and spread (min-max) over reps. Wall-clock time (``perf_counter``) is the
+measure; the thread's CPU time (``thread_time``) is reported beside it, as on a shared, loaded
+machine the wall clock also counts the time other processes hold the core. Rendering is not
+timed.
 
 Writes benchmarks/results/bench_tracker.json. Run: .venv/bin/python benchmarks/bench_tracker.py
 (``--frames N --reps N`` to change the defaults; rendering takes ~1 s per 1280×720 frame).
@@ -86,21 +89,22 @@ def timing(scene: Scene, frames: list[tuple[float, dict, np.ndarray]],
     raw = cv2.aruco.ArucoDetector(probe.detector.getDictionary(),
                                   probe.detector.getDetectorParameters(),
                                   probe.detector.getRefineParameters())
-    ratios, raw_ms, trk_ms = [], [], []
+    ratios, raw_ms, trk_ms, cpu_ratios = [], [], [], []
+    clocks = time.perf_counter, time.thread_time
     for rep in range(reps):
         tracker = tracker_for(scene)
-        r_t = k_t = 0.0
+        r_t, k_t = np.zeros(2), np.zeros(2)  # wall, CPU
         for t, _, img in frames:
-            def run_raw(img: np.ndarray = img) -> float:
-                t0 = time.perf_counter()
+            def run_raw(img: np.ndarray = img) -> np.ndarray:
+                t0 = [c() for c in clocks]
                 raw.detectMarkers(img)
-                return time.perf_counter() - t0
+                return np.array([c() - s for c, s in zip(clocks, t0, strict=True)])
 
             def run_tracker(img: np.ndarray = img, t: float = t,
-                            tracker: Tracker = tracker) -> float:
-                t0 = time.perf_counter()
+                            tracker: Tracker = tracker) -> np.ndarray:
+                t0 = [c() for c in clocks]
                 tracker.process(img, t)
-                return time.perf_counter() - t0
+                return np.array([c() - s for c, s in zip(clocks, t0, strict=True)])
 
             if rep % 2 == 0:
                 r_t += run_raw()
@@ -108,13 +112,17 @@ def timing(scene: Scene, frames: list[tuple[float, dict, np.ndarray]],
             else:
                 k_t += run_tracker()
                 r_t += run_raw()
-        raw_ms.append(1e3 * r_t / len(frames))
-        trk_ms.append(1e3 * k_t / len(frames))
-        ratios.append(k_t / r_t)
+        raw_ms.append(1e3 * r_t[0] / len(frames))
+        trk_ms.append(1e3 * k_t[0] / len(frames))
+        ratios.append(float(k_t[0] / r_t[0]))
+        cpu_ratios.append(float(k_t[1] / r_t[1]))
     return {"raw_ms_median": statistics.median(raw_ms),
             "tracker_ms_median": statistics.median(trk_ms),
             "ratio_median": statistics.median(ratios), "ratio_min": min(ratios),
             "ratio_max": max(ratios), "ratios": ratios, "reps": reps,
+            "cpu_ratio_median": statistics.median(cpu_ratios),
+            "cpu_ratio_min": min(cpu_ratios), "cpu_ratio_max": max(cpu_ratios),
+            "cpu_ratios": cpu_ratios,
             "baseline": "cv2.aruco.ArucoDetector(tracker.detector's dictionary, "
                         "DetectorParameters, RefineParameters).detectMarkers"}
 
@@ -142,13 +150,14 @@ def main() -> None:
                   f" {a['head_mean_deg']:7.3f} ° {a['head_max_deg']:6.2f} ° "
                   f"{100 * a['found']:5.1f}% {a['id_swaps']:5d}")
     print(f"\n{'resolution':>10}  {'raw detectMarkers':>18}  {'tracker':>10}  "
-          f"{'ratio (median, min-max over reps)':>34}")
+          f"{'ratio (median, min-max over reps)':>34}  {'CPU-time ratio':>22}")
     for res_name, r in results.items():
         t = r["time"]
         assert isinstance(t, dict)
         print(f"{res_name:>10}  {t['raw_ms_median']:15.2f} ms  {t['tracker_ms_median']:7.2f} ms"
               f"  {t['ratio_median']:8.3f} ({t['ratio_min']:.3f}-{t['ratio_max']:.3f}, "
-              f"{t['reps']} reps)")
+              f"{t['reps']} reps)  {t['cpu_ratio_median']:8.3f} ({t['cpu_ratio_min']:.3f}-"
+              f"{t['cpu_ratio_max']:.3f})")
     out = Path(__file__).resolve().parent / "results" / "bench_tracker.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"benchmark": "bench_tracker", "renderer": "vision.raycast",
