@@ -48,17 +48,19 @@ def _templates(reach_per_side: float) -> tuple[np.ndarray, np.ndarray]:
     """A frame's sampling as one matrix product, one ``cv2.remap`` and one more matrix product,
     whatever its number of markers (points are complex numbers x + iy below).
 
-    ``tpl`` (2 × A·S+A): [c, v] times it gives the samples of the side from corner c along v,
-    then its profiles' centres: sample s of profile a lies at c + (along[a] + i·off[s]·r)·v
-    (i·v: v turned toward the inside, same length; r the profiles' half-length per side length),
-    the centre at c + along[a]·v. ``stat`` (A·S × 1+A): the samples times it give the side's
-    contrast (light − dark: the means of the outer two and the inner two samples of all its
-    profiles) and, per profile, the trapezoid sum above the dark level times 2/(S − 1)."""
+    ``tpl`` (2 × A·S+A+1): [c, v] times it gives the samples of the side from corner c along v,
+    its profiles' centres and its profiles' half-vector: sample s of profile a lies at
+    c + (along[a] + i·off[s]·r)·v (i·v: v turned toward the inside, same length; r the profiles'
+    half-length per side length), the centre at c + along[a]·v, the half-vector is i·r·v.
+    ``stat`` (A·S × 1+A): the samples times it give the side's contrast (light − dark: the means
+    of the outer two and the inner two samples of all its profiles) and, per profile, the
+    trapezoid sum above the dark level times 2/(S − 1)."""
     a, s = len(_ALONG), _STEPS
     off = np.linspace(-1.0, 1.0, s)
-    tpl = np.ones((2, a * s + a), dtype=np.complex128)
+    tpl = np.ones((2, a * s + a + 1), dtype=np.complex128)
     tpl[1, :a * s] = np.repeat(_ALONG, s) + 1j * np.tile(off * reach_per_side, a)
-    tpl[1, a * s:] = _ALONG
+    tpl[1, a * s:-1] = _ALONG
+    tpl[:, -1] = 0.0, 1j * reach_per_side
     stat = np.zeros((a, s, 1 + a))
     stat[:, :2, 0] = 1.0 / (2 * a)
     stat[:, -2:, 0] = -1.0 / (2 * a)
@@ -84,18 +86,18 @@ def _edge_points(gray: np.ndarray, z: np.ndarray, modules: int, reach: float,
     # corners run clockwise in the image (y down): the inside is to the right of a→b, i·v
     np.subtract(z[:, _NEXT], z, out=sides[..., 1])  # side i: corner i → i+1
     cv = sides.reshape(k, 2)
-    p = cv @ tpl  # K × (A·S samples, A profile centres)
+    p = cv @ tpl  # K × (A·S samples, A profile centres, half-vector)
     maps = p[:, :n].astype(np.complex64).view(np.float32).reshape(k, n, 2)
     vals = cv2.remap(gray, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    st = vals.astype(np.float64) @ stat  # K × (contrast, A offsets)
+    st = np.matmul(vals, stat)  # K × (contrast, A offsets)
     # a step from light to dark at e has integral (e − off₀)·contrast over the profile (above the
     # dark level), whatever the (blur) shape of the transition: trapezoid rule over the samples;
     # u: the edge's offset along the inward normal, in profile half-lengths (a contrast under
     # min_contrast marks the side's points invalid whatever the offsets)
     contrast = st[:, :1]
-    u = st[:, 1:] / np.maximum(contrast, min_contrast) - 1.0
+    u = st[:, 1:] / np.maximum(contrast, max(min_contrast, 1e-6)) - 1.0
     ok = (contrast >= min_contrast) & (np.abs(u) < 1.0)
-    return p[:, n:] + np.where(ok, u, 0.0) * (1j * r * cv[:, 1:]), ok
+    return p[:, n:-1] + (u * ok) * p[:, -1:], ok
 
 
 def _fit_lines(q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -129,7 +129,7 @@ class MarkerDetector:
         ids_arr = np.asarray(ids if ids is not None else [], dtype=int).reshape(-1)
         if not len(corners):
             return [], ids_arr
-        found = np.concatenate(corners).astype(np.float64).reshape(-1, 4, 2)
+        found = np.array(corners, dtype=np.float64).reshape(-1, 4, 2)
         if self.refinement == "edge":
             camera = self.camera
             if camera is not None and camera.size != (gray.shape[1], gray.shape[0]):
