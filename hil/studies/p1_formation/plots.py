@@ -13,7 +13,10 @@ from hil.studies.base import RunData
 from hil.studies.p1_formation.config import CONTROLLERS, Topology
 
 ErrorsOf = Callable[[RunData], tuple[np.ndarray, np.ndarray]]
-_CTRL_STYLE = {"CA": "tab:red", "NFC": "tab:olive", "ANFFC": "tab:blue"}
+_CTRL_STYLE = {"CA": "tab:red", "NFC": "tab:olive", "ANFFC": "tab:blue",
+               "NFC_eq21": "tab:purple", "ANFFC_fixed": "tab:cyan"}
+#: the variants that often lie on ANFFC's curve: dashed, so both stay visible
+_CTRL_LS = {"NFC_eq21": (0, (5, 3)), "ANFFC_fixed": (0, (1, 2))}
 
 
 def formation_plots(data: list[RunData], folder: Path, topo: Topology, errors_of: ErrorsOf,
@@ -57,8 +60,9 @@ def _runs_figure(plt: Any, case: str, runs: list[RunData], folder: Path, topo: T
                 ax.plot(t, E[:, i, col - 1], color=colors.get(f), label=f)
             ax.axhline(0, color="0.7", lw=0.6)
             ax.set_ylim(-0.6, 0.6)
-            ax.set_xlabel("time (s)")
-            ax.set_ylabel(f"{axis_name}-axis error (m)")
+            ax.set_title(f"{case} {d.spec.controller}: {axis_name}-axis error")
+            ax.set_xlabel("time [s]")
+            ax.set_ylabel(f"{axis_name}-axis error [m]")
             ax.legend(fontsize=7)
     fig.tight_layout()
     p = folder / f"p1_{case}_runs.png"
@@ -89,8 +93,8 @@ def _trajectories(ax: Any, case: str, d: RunData, topo: Topology, colors: dict[s
             poly = np.array(pts + [pts[0]])
             ax.plot(poly[:, 0], poly[:, 1], color="0.6", lw=0.8)
     ax.set_title(f"{case} {d.spec.controller}: trajectories")
-    ax.set_xlabel("X-axis (m)")
-    ax.set_ylabel("Y-axis (m)")
+    ax.set_xlabel("X-axis [m]")
+    ax.set_ylabel("Y-axis [m]")
     ax.axis("equal")
     ax.legend(fontsize=7)
 
@@ -104,16 +108,18 @@ def _errors_figure(plt: Any, case: str, errs: dict[str, tuple[np.ndarray, np.nda
         for i in range(nf):
             for col in (0, 1):
                 axes[i][col].plot(t, E[:, i, col], color=_CTRL_STYLE.get(ctrl),
-                                  label=ctrl)
+                                  ls=_CTRL_LS.get(ctrl, "-"), lw=1.6 if ctrl in _CTRL_LS else 1.2,
+                                  zorder=3 if ctrl in _CTRL_LS else 2, label=ctrl)
     for i, f in enumerate(topo.followers):
         for col, axis_name in ((0, "x"), (1, "y")):
             ax = axes[i][col]
             ax.axhline(0, color="0.7", lw=0.6)
-            ax.set_ylabel(f"{f} e_{axis_name} (m)")
+            ax.set_title(f"{f}: {axis_name} error", fontsize=9)
+            ax.set_ylabel(f"{f} e_{axis_name} [m]")
             ax.legend(fontsize=7)
     for col in (0, 1):
-        axes[-1][col].set_xlabel("time (s)")
-    fig.suptitle(f"{case}: formation errors, CA vs NFC vs ANFFC")
+        axes[-1][col].set_xlabel("time [s]")
+    fig.suptitle(f"{case}: formation errors, {' vs '.join(errs)}")
     fig.tight_layout()
     p = folder / f"p1_{case}_errors.png"
     fig.savefig(p, dpi=90)
