@@ -167,6 +167,32 @@ def _merge(base: Node, over: Node) -> Node:
                 path=over.path, children=children, key_lines=key_lines)
 
 
+def _paths_from_their_files(node: Node, top: Path) -> Node:
+    """A relative path written in a base file (``extends``) names a file beside *that* file:
+    such a string, when it names an existing file there and none beside ``top``, is made
+    absolute, so an experiment extending another from elsewhere finds the base's files."""
+    if node.is_map():
+        children = {k: _paths_from_their_files(c, top) for k, c in node.items()}
+        return Node({k: c.value for k, c in children.items()}, file=node.file, line=node.line,
+                    path=node.path, children=children, key_lines=dict(node._key_lines))
+    if node.is_list():
+        items = [_paths_from_their_files(c, top) for c in node]
+        return Node([c.value for c in items], file=node.file, line=node.line, path=node.path,
+                    children=items)
+    value = node.value
+    if not isinstance(value, str) or not 0 < len(value) < 256 or "\n" in value or \
+            Path(node.file).resolve() == top.resolve():
+        return node
+    rel = Path(value)
+    beside = Path(node.file).parent / rel
+    try:
+        if rel.is_absolute() or (top.parent / rel).exists() or not beside.is_file():
+            return node
+    except OSError:  # not a name the file system takes: not a path
+        return node
+    return Node(str(beside.resolve()), file=node.file, line=node.line, path=node.path)
+
+
 def _load_with_extends(path: Path, seen: tuple[Path, ...] = ()) -> Node:
     doc = load_file(path)
     if not doc.is_map():
@@ -223,7 +249,7 @@ def _faults(doc: Node, faults: list[FaultSection], robots: Mapping[str, RobotSpe
 def load_experiment(path: str | Path) -> Experiment:
     """Read and validate an experiment file; every error is one line naming file:line:field."""
     p = Path(path)
-    doc = _load_with_extends(p)
+    doc = _paths_from_their_files(_load_with_extends(p), p)
     study_node = doc["study"]
     name = study_node.as_str()
     if name not in study_names():

@@ -75,3 +75,20 @@ def test_extends_merges_and_keeps_lines(follow_yaml, tmp_path):
     exp = load_experiment(child)
     assert exp.name == "child" and exp.duration_s == 1.0 and exp.study.gain == 20
     assert base.exists()
+
+
+def test_a_base_files_relative_paths_start_at_the_base(tmp_path):
+    """P3's `feedforward.path: p3_ff.npz` is written in experiments/: a file extending it from
+    another folder still finds the network there (and a path the child writes starts at the
+    child)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "experiments"
+    child = tmp_path / "p3_child.yaml"
+    child.write_text(f"extends: {root / 'p3_scara.yaml'}\nexperiment: p3_child\n")
+    exp = load_experiment(child)
+    assert Path(exp.study.config.feedforward.path) == (root / "p3_ff.npz").resolve()
+    child.write_text(f"extends: {root / 'p3_scara.yaml'}\nexperiment: p3_child\n"
+                     "feedforward: {path: nowhere.npz}\n")
+    with pytest.raises(ConfigError, match=r"p3_child.yaml:3: feedforward.path: no feed-forward"):
+        load_experiment(child)

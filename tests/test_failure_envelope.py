@@ -38,9 +38,6 @@ def _summary(out: Path) -> dict:
 
 def _child(base: Path, tmp_path: Path, extra: str) -> Path:
     """An experiment that extends ``base`` for one second with ``extra`` merged over it."""
-    import shutil
-
-    shutil.copy(EXP / "p3_ff.npz", tmp_path)  # relative paths start at the child's folder
     path = tmp_path / f"{base.stem}_child.yaml"
     path.write_text(f"extends: {base}\nduration_s: 1.0\n{extra}")
     return path
