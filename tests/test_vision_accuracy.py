@@ -10,7 +10,9 @@ benchmarks/bench_tracker.py, not here.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -86,3 +88,59 @@ def test_edge_refinement_lands_on_the_true_corners() -> None:
     assert errs[1] < 0.1
     assert errs[1] < errs[0] / 3
     assert abs(radial[1]) < 0.05
+
+
+PHOTO = Path(__file__).resolve().parent / "data" / "aruco_6x6_photo.jpg"  # tests/data/README.md
+PHOTO_IDS = [23, 40, 62, 98, 124, 203]
+
+
+def _diagonal_probes(gray: np.ndarray, corners: np.ndarray, modules: int,
+                     reach: float = 0.45) -> tuple[np.ndarray, np.ndarray]:
+    """Mean grey of a 3×3 cloud (0.5 px apart) ``reach`` modules inside and outside each corner,
+    along the diagonal from the marker's centre: (inner, outer), M×4 each."""
+    centre = corners.mean(axis=1, keepdims=True)
+    u = corners - centre
+    u /= np.linalg.norm(u, axis=2, keepdims=True)
+    module = np.linalg.norm(corners - np.roll(corners, -1, axis=1), axis=2).mean(axis=1) / modules
+    cloud = np.array([[dx, dy] for dx in (-0.5, 0.0, 0.5) for dy in (-0.5, 0.0, 0.5)])
+
+    def grey(points: np.ndarray) -> np.ndarray:
+        m = (points[:, :, None, :] + cloud).astype(np.float32).reshape(1, -1, 2)
+        v = cv2.remap(gray, m, None, cv2.INTER_LINEAR).astype(np.float64)
+        return v.reshape(*points.shape[:2], len(cloud)).mean(axis=2)
+
+    step = reach * module[:, None, None] * u
+    return grey(corners - step), grey(corners + step)
+
+
+def test_edge_refinement_on_a_real_photograph() -> None:
+    """On a real photograph (printed markers, JPEG, no intrinsics) every edge-refined corner sits
+    on the corner of the black square: a probe 0.45 module inside it along the diagonal is darker
+    than the mid grey, one 0.45 module outside lighter — the symptom of issue 11 (corners 2-5 px
+    outside the square) fails the first, as the same corners pushed 2.5 px outward all do here
+    (negative control); and no corner moves more than 1.5 px from the detector's."""
+    gray = cv2.imread(str(PHOTO), cv2.IMREAD_GRAYSCALE)
+    assert gray is not None, PHOTO
+    dictionary = cv2.aruco.DICT_6X6_250
+    modules = cv2.aruco.getPredefinedDictionary(dictionary).markerSize + 2
+    found = {}
+    for refinement in ("none", "edge"):
+        corners, ids = MarkerDetector(dictionary, refinement).detect(gray)
+        found[refinement] = dict(zip(ids.tolist(), corners, strict=True))
+    assert sorted(found["edge"]) == PHOTO_IDS
+    edge = np.array([found["edge"][i] for i in PHOTO_IDS])
+    raw = np.array([found["none"][i] for i in PHOTO_IDS])
+    moved = np.linalg.norm(edge - raw, axis=2)
+    inner, outer = _diagonal_probes(gray, edge, modules)
+    mid = 0.5 * (np.median(inner) + np.median(outer))  # between the black border and the paper
+    outward = edge + 2.5 * (edge - edge.mean(axis=1, keepdims=True)) / np.linalg.norm(
+        edge - edge.mean(axis=1, keepdims=True), axis=2, keepdims=True)
+    pushed_inner, _ = _diagonal_probes(gray, outward, modules)
+    print(f"\nphoto: inner probes {inner.mean():.0f} (max {inner.max():.0f}), outer "
+          f"{outer.mean():.0f} (min {outer.min():.0f}), mid {mid:.0f}; pushed 2.5 px out: inner "
+          f"min {pushed_inner.min():.0f}; moved from the detector's {moved.mean():.2f} px mean, "
+          f"{moved.max():.2f} max")
+    assert inner.max() < mid
+    assert outer.min() > mid
+    assert pushed_inner.min() > mid  # every corner 2.5 px outside the square is seen
+    assert moved.max() < 1.5
