@@ -147,3 +147,51 @@ def test_duplicate_and_unknown_ids_are_rejected(hd: Scene) -> None:
     out2 = tracker2.process(hd.camera.render_planes(planes), 0.1)
     m = out2.measured["r0"]
     assert math.hypot(m[0] - truth["r0"]["x_m"], m[1] - truth["r0"]["y_m"]) < 0.002
+
+
+def test_table_frame_kept_while_the_camera_is_still_and_resolved_when_it_moves(
+        hd: Scene, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The frame is solved once while only the noise moves the corner markers' corners (the
+    largest of their 16 corners moves 0.1-0.2 px from frame to frame by noise alone, their mean
+    ~0.05 px), and solved again when a camera moved by 5 mm shifts them all; the
+    poses measured after the move are as accurate as before it."""
+    import vision.tracker as tracker_module
+    from vision.scenes import CAMERA_POSITION_M, LOOK_AT_M
+    from vision.synthetic import SyntheticCamera
+
+    solves = []
+    real_solve = tracker_module.solve_table_frame
+
+    def counting_solve(*args: object, **kwargs: object) -> TableFrame | None:
+        solves.append(1)
+        return real_solve(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(tracker_module, "solve_table_frame", counting_solve)
+    tracker = Tracker(hd.arena, hd.model)
+    moved = SyntheticCamera.looking_at(hd.model, [CAMERA_POSITION_M[0] + 0.005,
+                                                  *CAMERA_POSITION_M[1:]], LOOK_AT_M,
+                                       hd.camera.options)
+    errors = []
+    for k in range(8):
+        t = 0.1 * k
+        truth = hd.poses(t)
+        camera = hd.camera if k < 4 else moved
+        out = tracker.process(camera.render_scene(hd.arena, truth), t)
+        errors.append(max(math.hypot(m[0] - truth[n]["x_m"], m[1] - truth[n]["y_m"])
+                          for n, m in out.measured.items()))
+        if k == 3:
+            assert len(solves) == 1  # still: the first frame's solution kept
+    assert len(solves) >= 2  # moved: solved again
+    # negative control: a tracker that never re-solves reads the moved view off by > 1 mm
+    monkeypatch.setattr(tracker_module, "SAME_VIEW_PX", math.inf)
+    stuck = Tracker(hd.arena, hd.model)
+    stuck.process(hd.camera.render_scene(hd.arena, hd.poses(0.0)), 0.0)
+    truth = hd.poses(0.1)
+    out = stuck.process(moved.render_scene(hd.arena, truth), 0.1)
+    stuck_error = max(math.hypot(m[0] - truth[n]["x_m"], m[1] - truth[n]["y_m"])
+                      for n, m in out.measured.items())
+    print(f"\ntable frame solved {len(solves)}x in 8 frames (camera moved 5 mm at frame 4); "
+          f"worst position error {1e3 * max(errors[:4]):.2f} mm before, "
+          f"{1e3 * max(errors[4:]):.2f} mm after ({1e3 * stuck_error:.2f} mm if never re-solved)")
+    assert max(errors[4:]) < 0.5e-3
+    assert stuck_error > 1e-3
