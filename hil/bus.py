@@ -234,6 +234,8 @@ def run_access_control(prefix: str, auth: RunAuth) -> dict[str, Any]:
         "rules": [
             {"id": "agent_put", "permission": "allow", "messages": ["put"],
              "flows": ["ingress"], "key_exprs": [f"{p}/aux/*"]},
+            {"id": "agent_alive", "permission": "allow", "messages": ["liveliness_token"],
+             "flows": ["ingress"], "key_exprs": [f"{p}/alive/*"]},
             {"id": "agent_sub", "permission": "allow", "messages": ["declare_subscriber"],
              "flows": ["ingress"], "key_exprs": [f"{p}/state/*", f"{p}/aux/*"]},
             {"id": "recorder_sub", "permission": "allow", "messages": ["declare_subscriber"],
@@ -246,7 +248,8 @@ def run_access_control(prefix: str, auth: RunAuth) -> dict[str, Any]:
         "subjects": [{"id": "agents", "usernames": [agent_user]},
                      {"id": "recorder", "usernames": [recorder_user]},
                      {"id": "control", "usernames": [auth.logins["control"][0]]}],
-        "policies": [{"rules": ["agent_put", "agent_sub", "deliver"], "subjects": ["agents"]},
+        "policies": [{"rules": ["agent_put", "agent_alive", "agent_sub", "deliver"],
+                      "subjects": ["agents"]},
                      {"rules": ["recorder_sub", "deliver"], "subjects": ["recorder"]},
                      {"rules": ["control_put"], "subjects": ["control"]}],
     }
@@ -537,6 +540,32 @@ class RunBus:
         """Endpoints for ``hil stop``: a client with the control login (put the stop only)."""
         return self.peer_endpoints().for_user("control")
 
+    def watch_liveliness(self) -> set[str]:
+        """The robots whose agents' liveliness tokens are alive now; kept current (a token that
+        goes — a dead agent process, a killed agent — leaves the set)."""
+        alive: set[str] = set()
+        self._alive_cond = threading.Condition()
+
+        def handler(sample: zenoh.Sample) -> None:
+            robot = str(sample.key_expr).rsplit("/", 1)[-1]
+            with self._alive_cond:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    alive.discard(robot)
+                else:
+                    alive.add(robot)
+                self._alive_cond.notify_all()
+
+        self._alive_sub = self.session.liveliness().declare_subscriber(
+            self.key("alive", "*"), handler, history=True)
+        self.alive = alive
+        return alive
+
+    def wait_liveliness(self, robot: str, present: bool, timeout_s: float) -> bool:
+        """Wait until ``robot``'s agent is (or is no longer) alive; False on timeout."""
+        with self._alive_cond:
+            return self._alive_cond.wait_for(lambda: (robot in self.alive) == present,
+                                             timeout=timeout_s)
+
     def on_stop(self, callback: Callable[[dict[str, Any]], None]) -> None:
         """Call ``callback(message)`` when a stop is put on ``<prefix>/control/stop``."""
         def handler(sample: zenoh.Sample) -> None:
@@ -682,6 +711,9 @@ class AgentPort:
                     self.shared.read(kind, src, inbox)
             self._aux_key = f"{self.prefix}/aux/{robot}"
             self._pub_aux = self.shared.publisher(self._aux_key)
+            # the agent's liveliness: gone when its process dies (or the agent is killed)
+            self._token: Any = self.shared.session.liveliness().declare_token(
+                f"{self.prefix}/alive/{robot}")
         except BaseException:
             if self._own:
                 self.shared.close()
@@ -707,7 +739,21 @@ class AgentPort:
         payload = encode(msg)
         self._pub_aux.put(payload, attachment=self.endpoints.sign(self._aux_key, payload))
 
+    def restore_liveliness(self) -> None:
+        """The agent is back (the end of a ``killed_agent`` fault): its token again."""
+        if self._token is None:
+            self._token = self.shared.session.liveliness().declare_token(
+                f"{self.prefix}/alive/{self.robot}")
+
+    def drop_liveliness(self) -> None:
+        """The agent is gone: its liveliness token goes (what the router sees when an agent's
+        process dies; the ``killed_agent`` fault calls it)."""
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
     def close(self) -> None:
+        self.drop_liveliness()
         self._pub_aux.undeclare()
         if self._own:
             self.shared.close()

@@ -404,8 +404,12 @@ class Runner:
         peer = bus.peer_endpoints()
         tap = _Tap(peer, prefix, bus.check)
         stack.callback(tap.close)
+        bus.watch_liveliness()
         ports = self._open_ports(stack, agents, peer, prefix)
         self._join(bus, tap, agents, ports)
+        for robot in ports:
+            if not bus.wait_liveliness(robot, True, self.opts.lockstep_timeout_s):
+                raise HilError(f"bus: agent {robot}'s liveliness token did not reach the runner")
         return bus, tap, ports
 
     def _drive(self, spec: RunSpec, clock: Clock, world: World | None,
@@ -531,7 +535,8 @@ class Runner:
             for k in range(ticks + 1):
                 t = clock.now() if not lockstep else k * dt
                 self._tick, self._t = k, t
-                self._faults_at(k, t, devices, bus, pose)
+                self._faults_at(k, t, devices, bus, pose, ports)
+                self._watch_agents(k, t, ports, bus)
                 self._publish_states(k, t, self.faults.reading(t, pose.read(t)), prev, bus)
                 for robot, kind, detail in pose.drain_events():
                     self._event(bus, robot, k, t, kind, detail)
@@ -693,8 +698,22 @@ class Runner:
         if error is not None:
             raise error
 
+    def _watch_agents(self, k: int, t: float, ports: Mapping[str, AgentPort],
+                      bus: RunBus) -> None:
+        """An agent whose liveliness token went (its process died) has its robot stopped for
+        the rest of the run, or ends the run (``safety.on_agent_lost``)."""
+        for robot in ports:
+            if robot in bus.alive or robot in self._dead:
+                continue
+            self._dead.add(robot)
+            self._event(bus, robot, k, t, "agent_lost", "liveliness token gone: the robot is "
+                        f"stopped ({self.limits.on_agent_lost})")
+            if self.limits.on_agent_lost == "abort":
+                raise HilError(f"agent {robot} lost (its liveliness token went) at t = "
+                               f"{t:.3f} s")
+
     def _faults_at(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus,
-                   pose: Any) -> None:
+                   pose: Any, ports: Mapping[str, AgentPort]) -> None:
         """Start and end the experiment's injected faults due at ``t``; each is an event."""
         start, end = self.faults.transitions(t)
         duplicates = getattr(pose, "duplicate_markers", None)
@@ -704,15 +723,18 @@ class Runner:
             if f.kind in DEVICE_FAULTS and f.robot is not None:
                 devices[f.robot].inject_fault(f.kind)
             elif f.kind == "killed_agent" and f.robot is not None:
-                self._dead.add(f.robot)
+                ports[f.robot].drop_liveliness()  # as its process dying would
+                bus.wait_liveliness(f.robot, False, 2.0)  # seen at this tick: deterministic
             elif f.kind == "foreign_state" and f.robot is not None:
                 forge_samples(bus, f.robot, k, t)
             elif f.kind == "duplicate_marker" and duplicates is not None:
                 duplicates.add(f.robot)
         for f in end:
             self._event(bus, f.robot or "", k, t, "fault_end", f"{f.kind} ended", fault=f.kind)
-            if f.kind == "killed_agent":
-                self._dead.discard(f.robot or "")
+            if f.kind == "killed_agent" and f.robot is not None:
+                ports[f.robot].restore_liveliness()
+                bus.wait_liveliness(f.robot, True, 2.0)
+                self._dead.discard(f.robot)
             if f.kind == "duplicate_marker" and duplicates is not None:
                 duplicates.discard(f.robot)
 

@@ -56,6 +56,9 @@ class SafetySection(Section):
         "a robot whose pose is older than this (or marked stale) is stopped [s]"))
     on_stale: Literal["stop_robot", "abort"] = Field("stop_robot", description=(
         "what a stale pose does: stop that robot for the period, or end the run failed"))
+    on_agent_lost: Literal["stop_robot", "abort"] = Field("stop_robot", description=(
+        "what an agent whose liveliness token goes (its process died) does: its robot is "
+        "stopped for the rest of the run, or the run ends failed"))
 
     @field_validator("geofence_m")
     @classmethod
@@ -105,8 +108,9 @@ def tightened(base: SafetySection, lab: SafetySection, where: str) -> SafetySect
     for joint, (lo, hi) in lab.joint_limits_rad.items():
         blo, bhi = base.joint_limits_rad.get(joint, [-math.inf, math.inf])
         merged["joint_limits_rad"][joint] = [max(lo, blo), min(hi, bhi)]
-    if lab.on_stale == "abort":
-        merged["on_stale"] = "abort"
+    for policy in ("on_stale", "on_agent_lost"):
+        if getattr(lab, policy) == "abort":
+            merged[policy] = "abort"
     return SafetySection.model_validate(merged)
 
 

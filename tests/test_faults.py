@@ -84,7 +84,11 @@ def test_an_occluded_marker_stops_that_robot_only(follow_yaml, tmp_path):
 
 
 def test_a_killed_agent_leaves_its_robot_stopped(follow_yaml, tmp_path):
+    """Its liveliness token goes (as when its process dies): the runner sees it at once and
+    stops its robot (safety.on_agent_lost: stop_robot); the run goes on."""
     summary, folder = _run(follow_yaml, tmp_path, f"faults: [{_fault('killed_agent', 1.0)}]\n")
+    lost = _events(folder, "agent_lost")
+    assert len(lost) == 1 and lost[0]["robot"] == "F" and float(lost[0]["t"]) == 1.0
     rows = [r for r in _rows(folder, "commands") if r["robot"] == "F" and r.get("stop") != "1.0"]
     for r in rows:
         dead = float(r["t"]) >= 1.0 - 1e-9
@@ -110,6 +114,14 @@ def test_a_foreign_state_changes_nothing(follow_yaml, tmp_path):
     assert _rows(folder, "commands") == _rows(clean_folder, "commands")
     assert _rows(folder, "states") == _rows(clean_folder, "states")
     assert len(_events(folder, "fault_start")) == 1
+
+
+def test_a_lost_agent_can_end_the_run(follow_yaml, tmp_path):
+    summary, folder = _run(follow_yaml, tmp_path, "safety: {on_agent_lost: abort}\n"
+                           f"faults: [{_fault('killed_agent', 1.0)}]\n")
+    assert summary["runs"][0]["status"] == "failed"
+    assert "agent F lost (its liveliness token went) at t = 1.000 s" in \
+        summary["runs"][0]["detail"]
 
 
 def test_fault_errors_are_one_line(follow_yaml, tmp_path):
