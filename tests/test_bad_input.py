@@ -12,7 +12,6 @@ import pytest
 
 from tests.test_cli_run import LAUNCH
 
-
 ROOT = Path(__file__).resolve().parents[1]
 
 

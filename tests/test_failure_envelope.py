@@ -66,7 +66,8 @@ def test_an_absurd_duration_is_refused_with_the_tick_count(tmp_path):
     proc = _hil_run(path, tmp_path / "out")
     assert proc.returncode == 2
     line = _one_line(proc)
-    assert f"{path}:16: duration_s: 1e+308 s at period_s 0.1 s would give 1.00e+309 ticks (at most 10,000,000)" in line
+    assert (f"{path}:16: duration_s: 1e+308 s at period_s 0.1 s would give 1.00e+309 ticks "
+            "(at most 10,000,000)") in line
 
 
 def test_a_robot_far_away_gives_null_metrics_not_a_lost_summary(tmp_path):
