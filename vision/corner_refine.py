@@ -10,15 +10,24 @@ outer edge of the black border:
    would enter), profiles across the edge are sampled (bilinear, ``cv2.remap``), reaching at
    most ``reach`` modules to either side (default 0.5: inside the one-module black border and
    the quiet zone; the bits are a module away);
-2. per side, the dark level (black border) and the light level (quiet zone) are the medians of
-   the profiles' ends; each profile's edge is where it crosses the mid level, nearest the side's
-   current estimate (linear interpolation); profiles without a clear crossing are dropped;
+2. per side, the dark level (black border) and the light level (quiet zone) are the means of
+   the profiles' two inner and two outer samples; each profile's edge is placed where a step
+   from light to dark with the same integral above the dark level would be (trapezoid rule:
+   whatever the blur's shape); profiles whose edge falls outside them, and sides with a contrast
+   under 12 grey levels, are dropped;
 3. the edge points are undistorted (with a camera model) and a line is fitted to each side
-   (total least squares, then again without the points more than 0.5 px off it); adjacent
-   lines intersect in the corners, which are distorted back to image pixels.
+   (total least squares, then again without the points more than 0.5 px off it, if there are
+   any); adjacent lines intersect in the corners, which are distorted back to image pixels.
 
-Two passes: the first from the detector's corners, the second from the first's lines.
-A marker whose side has too few edge points keeps its detector corners.
+Markers with modules under 5 px get a coarse pass first (in image pixels, no outlier
+rejection), the final pass then starts from its corners. A marker whose side has too few edge
+points, or whose corner would move by more than a module, keeps its detector corners.
+
+Time: all the markers of a frame are refined together — one matrix product gives every sample
+position, one ``cv2.remap`` samples them, one more product gives every profile's edge, and the
+lines and corners are array operations over all sides (points as complex numbers), so the cost
+is a fixed number of numpy calls per frame whatever the number of markers: ~0.35 ms for 12
+markers at 1280×720 right after ``detectMarkers`` (which leaves the caches cold; ~0.2 ms warm).
 """
 
 from __future__ import annotations
