@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.config_variants import variant
+from tests.config_variants import line_of, variant
 
 ROOT = Path(__file__).resolve().parents[1]
 EXP = ROOT / "experiments"
@@ -66,7 +66,8 @@ def test_an_absurd_duration_is_refused_with_the_tick_count(tmp_path):
     proc = _hil_run(path, tmp_path / "out")
     assert proc.returncode == 2
     line = _one_line(proc)
-    assert (f"{path}:16: duration_s: 1e+308 s at period_s 0.1 s would give 1.00e+309 ticks "
+    at = line_of(text, "duration_s: 1.0e+308")
+    assert (f"{path}:{at}: duration_s: 1e+308 s at period_s 0.1 s would give 1.00e+309 ticks "
             "(at most 10,000,000)") in line
 
 
