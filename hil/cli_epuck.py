@@ -79,6 +79,8 @@ def write_lab(path: Path, names: list[str], urls: list[str]) -> None:
 
 def _names(args: argparse.Namespace) -> list[str]:
     if args.robots is None:
+        if not 1 <= args.count <= MAX_FAKES:  # before a list of --count names is made
+            raise HilError(f"fake epuck: --count must be 1 to {MAX_FAKES}, got {args.count}")
         return [f"{args.model}-{i}" for i in range(args.count)]
     names = [n.strip() for n in args.robots.split(",") if n.strip()]
     if not names or len(set(names)) != len(names) or not all(n.isidentifier() for n in names):
