@@ -73,7 +73,9 @@ def test_p1_on_served_fakes_through_a_lab_file(served_fakes, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "completed" and summary["backend"] == "hardware"
     assert code in (0, 1)  # 1 s is too short for the paper's ordering to be asked of it
-    assert len(summary["runs"]) == 6
+    from hil.experiment import load_experiment
+
+    assert len(summary["runs"]) == len(load_experiment(exp).study.runs())
     for run in summary["runs"]:
         stats = json.loads((out / run["folder"] / "link_stats.json").read_text())
         assert set(stats) == {"F1", "F2", "F3", "L"}
