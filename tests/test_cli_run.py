@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from hil.cli import main
 from hil.experiment import load_experiment
@@ -38,7 +39,9 @@ def test_realtime_paces_by_the_wall_clock(follow_yaml, tmp_path):
     assert summary["runs"][0]["metrics"]["ticks"] == 6.0
 
 
-def test_sigint_stops_cleanly(follow_yaml, tmp_path):
+def start_long_run(follow_yaml, tmp_path) -> tuple[subprocess.Popen[str], Path]:
+    """The fixture study for 60 s on the wall clock in a child ``hil run``, once its first
+    ticks are recorded; returns the process and its result folder."""
     path = follow_yaml().read_text().replace("duration_s: 2.0", "duration_s: 60")
     (tmp_path / "long.yaml").write_text(path)
     out = tmp_path / "o"
@@ -50,6 +53,11 @@ def test_sigint_stops_cleanly(follow_yaml, tmp_path):
     while time.monotonic() < deadline and (not states.exists() or
                                            states.read_text().count("\n") < 6):
         time.sleep(0.05)
+    return proc, out
+
+
+def test_sigint_stops_cleanly(follow_yaml, tmp_path):
+    proc, out = start_long_run(follow_yaml, tmp_path)
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr

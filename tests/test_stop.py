@@ -7,23 +7,12 @@ import csv
 import json
 import subprocess
 import sys
-import time
 
-from tests.test_cli_run import LAUNCH  # hil with the fixture study registered
+from tests.test_cli_run import start_long_run
 
 
 def test_hil_stop_stops_a_running_run_within_two_periods(follow_yaml, tmp_path):
-    text = follow_yaml().read_text().replace("duration_s: 2.0", "duration_s: 60")
-    (tmp_path / "long.yaml").write_text(text)
-    out = tmp_path / "o"
-    run = subprocess.Popen([sys.executable, "-c", LAUNCH, "run", str(tmp_path / "long.yaml"),
-                            "--realtime", "--out", str(out), "--no-plots"],
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    states = out / "C1-P" / "states.csv"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and (not states.exists() or
-                                           states.read_text().count("\n") < 6):
-        time.sleep(0.05)
+    run, out = start_long_run(follow_yaml, tmp_path)
     stop = subprocess.run([sys.executable, "-m", "hil.cli", "stop", str(out)],
                           capture_output=True, text=True, timeout=60)
     assert stop.returncode == 0, stop.stderr
