@@ -33,19 +33,19 @@ class VehicleSection(Section):
 
 
 class P4Robot(RobotSection):
-    """``robots.<name>``: a paper-P4 vehicle; its initial state is per case."""
+    """``robots.<name>``: a paper-P4 vehicle (formation control and leader selection alike);
+    its initial state is per case."""
 
     model: Literal["vehicle"] = Field(description="the paper-P4 vehicle (sim device "
                                       "vehicle+sim://)")
     initial: dict[str, float] = Field(default_factory=dict, description=(
-        "leave empty: initial states are given per case (cases.<case>.leader / followers)"))
+        "leave empty: initial states are given per case (in cases)"))
 
     @field_validator("initial")
     @classmethod
     def _per_case(cls, value: dict[str, float]) -> dict[str, float]:
         if value:
-            raise ValueError("initial states are given per case "
-                             "(cases.<case>.leader / followers); leave {}")
+            raise ValueError("leave empty: initial states are given per case (in cases)")
         return value
 
 

@@ -16,8 +16,9 @@ from hil.config import kind_of
 from hil.control.leader_selection import INPUTS, FISSpec, SetSpec, VariableSpec, build_fis
 from hil.control.mamdani import DEFUZZ, MF, MF_KINDS, Rule
 from hil.schema import Field
-from hil.studies.base import RobotSection, setup_of
+from hil.studies.base import setup_of
 from hil.studies.p4_formation.config import (
+    P4Robot,
     Section,
     VehicleSection,
     error_at,
@@ -30,24 +31,7 @@ HEURISTIC = "heuristic"
 Defuzz = Literal["centroid", "mom", "som", "lom", "bisector"]
 assert set(get_args(Defuzz)) == set(DEFUZZ)
 
-__all__ = ["LeaderSelectionConfig", "SelectionRobot", "VehicleSection"]
-
-
-class SelectionRobot(RobotSection):
-    """``robots.<name>``: a paper-P4 vehicle; its state is per case."""
-
-    model: Literal["vehicle"] = Field(description="the paper-P4 vehicle (sim device "
-                                      "vehicle+sim://)")
-    initial: dict[str, float] = Field(default_factory=dict, description=(
-        "leave empty: every case gives the vehicles' positions and velocities"))
-
-    @field_validator("initial")
-    @classmethod
-    def _per_case(cls, value: dict[str, float]) -> dict[str, float]:
-        if value:
-            raise ValueError("leave empty: every case gives the vehicles' positions and "
-                             "velocities")
-        return value
+__all__ = ["LeaderSelectionConfig", "P4Robot", "VehicleSection"]
 
 
 class Selection(Section):

@@ -23,7 +23,7 @@ from hil.studies.p4_leader_selection.agents import HeuristicAgent, SelectionOpti
 from hil.studies.p4_leader_selection.config import (
     HEURISTIC,
     LeaderSelectionConfig,
-    SelectionRobot,
+    P4Robot,
 )
 from hil.studies.p4_leader_selection.plots import selection_plots
 from hil.studies.p4_leader_selection.scoring import (
@@ -41,7 +41,7 @@ class P4LeaderSelection(Study[LeaderSelectionConfig]):
 
     name = "p4_leader_selection"
     Config = LeaderSelectionConfig
-    Robot = SelectionRobot
+    Robot = P4Robot
 
     def configure(self, config: LeaderSelectionConfig, setup: Setup) -> None:
         super().configure(config, setup)
