@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import platform
 import statistics
 import time
@@ -37,6 +36,7 @@ import numpy as np
 
 from vision.raycast import RaycastCamera
 from vision.scenes import Scene, reference_scene
+from vision.scoring import TrackScore
 from vision.tracker import Tracker
 
 METHODS: dict[str, dict[str, Any]] = {"edge": {"corner_refinement": "edge"},
@@ -63,24 +63,12 @@ def tracker_for(scene: Scene, **options: Any) -> Tracker:
 def accuracy(scene: Scene, frames: list[tuple[float, dict, np.ndarray]],
              **options: Any) -> dict[str, float]:
     tracker = tracker_for(scene, **options)
-    pos, head, found, total, swaps = [], [], 0, 0, 0
+    score = TrackScore()
     for t, truth, img in frames:
-        out = tracker.process(img, t)
-        for name, p in truth.items():
-            total += 1
-            m = out.measured.get(name)
-            if m is None:
-                continue
-            found += 1
-            nearest = min(truth, key=lambda n: math.hypot(truth[n]["x_m"] - m[0],
-                                                          truth[n]["y_m"] - m[1]))
-            swaps += nearest != name
-            pos.append(math.hypot(m[0] - p["x_m"], m[1] - p["y_m"]))
-            head.append(abs(math.remainder(m[2] - p["theta_rad"], math.tau)))
-    return {"pos_mean_mm": 1e3 * float(np.mean(pos)), "pos_max_mm": 1e3 * float(np.max(pos)),
-            "head_mean_deg": math.degrees(float(np.mean(head))),
-            "head_max_deg": math.degrees(float(np.max(head))),
-            "found": found / total, "id_swaps": swaps}
+        score.add(tracker.process(img, t), truth)
+    return {"pos_mean_mm": score.pos_mean_mm, "pos_max_mm": score.pos_max_mm,
+            "head_mean_deg": score.head_mean_deg, "head_max_deg": score.head_max_deg,
+            "found": score.found / score.total, "id_swaps": score.swaps}
 
 
 def timing(scene: Scene, frames: list[tuple[float, dict, np.ndarray]],

@@ -9,7 +9,6 @@ benchmarks/bench_tracker.py, not here.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import cv2
@@ -18,6 +17,7 @@ import pytest
 
 from vision.raycast import RaycastCamera, RaycastOptions
 from vision.scenes import reference_scene
+from vision.scoring import TrackScore
 from vision.table_frame import marker_corners_3d
 from vision.tracker import MarkerDetector, Tracker
 
@@ -30,23 +30,13 @@ def test_accuracy_on_independent_renders(width: int, height: int) -> None:
     cam = RaycastCamera(scene.model, scene.camera.rvec, scene.camera.tvec,
                         RaycastOptions(supersample=4, seed=3))
     tracker = Tracker(scene.arena, scene.model)
-    pos, head, found, total, swaps = [], [], 0, 0, 0
+    score = TrackScore()
     for k in range(3):
         t = 0.37 * k
         truth = scene.poses(t)
-        out = tracker.process(cam.render(scene.arena, truth), t)
-        for name, p in truth.items():
-            total += 1
-            m = out.measured.get(name)
-            if m is None:
-                continue
-            found += 1
-            nearest = min(truth, key=lambda n: math.hypot(truth[n]["x_m"] - m[0],
-                                                          truth[n]["y_m"] - m[1]))
-            swaps += nearest != name
-            pos.append(math.hypot(m[0] - p["x_m"], m[1] - p["y_m"]))
-            head.append(abs(math.remainder(m[2] - p["theta_rad"], math.tau)))
-    pos_mm, head_deg = 1e3 * float(np.mean(pos)), math.degrees(float(np.mean(head)))
+        score.add(tracker.process(cam.render(scene.arena, truth), t), truth)
+    pos_mm, head_deg = score.pos_mean_mm, score.head_mean_deg
+    found, total, swaps = score.found, score.total, score.swaps
     print(f"\n{width}x{height} ray-cast: {pos_mm:.3f} mm, {head_deg:.3f} deg mean, "
           f"found {found}/{total}")
     max_mm, max_deg = TARGETS[(width, height)]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from vision.scenes import Scene, reference_scene
+from vision.scoring import TrackScore
 from vision.synthetic import marker_plane
 from vision.table_frame import TableFrame
 from vision.tracker import Tracker
@@ -16,27 +17,18 @@ from vision.tracker import Tracker
 
 def run_tracker(scene: Scene, tracker: Tracker, frames: int, dt_s: float = 0.1) -> dict:
     """Per-frame errors of the raw measurements and of the filtered poses against the truth."""
-    pos, head, filt, found, total, swaps = [], [], [], 0, 0, 0
+    score, filt = TrackScore(), []
     for k in range(frames):
         t = k * dt_s
         truth = scene.poses(t)
         out = tracker.process(scene.camera.render_scene(scene.arena, truth), t)
-        for name, p in truth.items():
-            total += 1
-            m = out.measured.get(name)
-            if m is None:
-                continue
-            found += 1
-            nearest = min(truth, key=lambda n: math.hypot(truth[n]["x_m"] - m[0],
-                                                          truth[n]["y_m"] - m[1]))
-            swaps += nearest != name
-            pos.append(math.hypot(m[0] - p["x_m"], m[1] - p["y_m"]))
-            head.append(abs(math.remainder(m[2] - p["theta_rad"], math.tau)))
-            f = out.poses[name]
-            filt.append(math.hypot(f.x_m - p["x_m"], f.y_m - p["y_m"]))
-    return {"pos_mm": 1e3 * np.mean(pos), "pos_max_mm": 1e3 * np.max(pos),
-            "head_deg": math.degrees(np.mean(head)), "head_max_deg": math.degrees(np.max(head)),
-            "filtered_mm": 1e3 * np.mean(filt), "found": found / total, "swaps": swaps}
+        score.add(out, truth)
+        filt += [math.hypot(out.poses[n].x_m - p["x_m"], out.poses[n].y_m - p["y_m"])
+                 for n, p in truth.items() if n in out.measured]
+    return {"pos_mm": score.pos_mean_mm, "pos_max_mm": score.pos_max_mm,
+            "head_deg": score.head_mean_deg, "head_max_deg": score.head_max_deg,
+            "filtered_mm": 1e3 * np.mean(filt), "found": score.found / score.total,
+            "swaps": score.swaps}
 
 
 @pytest.fixture(scope="module")
