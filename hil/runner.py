@@ -237,6 +237,7 @@ class Runner:
         self.run_id = f"{exp.name}-{uuid.uuid4().hex[:8]}"
         self.on_tick: Callable[[RunSpec, int], None] | None = None
         self._sent: dict[tuple[str, int], int] = {}
+        self._sent_at: dict[int, dict[str, int]] = {}
         self._io: DeviceIO | None = None  # the loop's device I/O threads
 
     def _pose_context(self, pose: PoseSpec, world: World | None = None,
@@ -253,9 +254,13 @@ class Runner:
 
     def _put(self, bus: RunBus, kind: str, robot: str | None, msg: dict[str, Any]) -> None:
         """Publish and count, so the lockstep barrier knows what the recorder must receive."""
-        key = (kind, int(msg.get("tick", -1)))
-        self._sent[key] = self._sent.get(key, 0) + 1
+        self._count_sent(kind, int(msg.get("tick", -1)))
         bus.put(bus.key(kind, robot), msg)
+
+    def _count_sent(self, kind: str, tick: int) -> None:
+        self._sent[(kind, tick)] = self._sent.get((kind, tick), 0) + 1
+        per_tick = self._sent_at.setdefault(tick, {})  # a tick's own counts: no rescan of all
+        per_tick[kind] = per_tick.get(kind, 0) + 1
 
     # -------------------------------------------------------------------------------------
     def run(self) -> dict[str, Any]:
@@ -350,7 +355,7 @@ class Runner:
     # -------------------------------------------------------------------------------------
     def run_one(self, spec: RunSpec) -> RunOutcome:
         exp, opts = self.exp, self.opts
-        self._sent = {}
+        self._sent, self._sent_at = {}, {}
         self._tick, self._t, self._stop_recorded = -1, 0.0, False
         self.safety = SafetyLayer(self.limits)  # fresh per run: its counts are the run's
         self.faults = FaultPlan(list(exp.faults))
@@ -546,7 +551,7 @@ class Runner:
                     self._bus_rejections(k, t, ports, tap, bus)
                     if k % stats_every == 0:
                         self._link_stats(k, t, devices, bus)
-                expected = {kind: n for (kind, tick), n in self._sent.items() if tick == k}
+                expected = dict(self._sent_at.get(k, {}))
                 ok = tap.wait_counts(k, expected, wait_s if lockstep else dt)
                 if not ok and lockstep:
                     raise BusTimeoutError(f"bus: the recorder did not receive tick {k}")
@@ -628,7 +633,7 @@ class Runner:
             pre = agent.pre(t, states)
             if pre is not None:
                 port.publish_aux({"robot": agent.robot, "tick": k, "t_s": t, **pre})
-                self._sent[("aux", k)] = self._sent.get(("aux", k), 0) + 1
+                self._count_sent("aux", k)
         jobs = [self._command(agent, k, t, self._ask(agent, k, t, ports, devices,
                                                      received[agent.robot], wait_s, lockstep,
                                                      lacking.get(agent.robot, [])),
