@@ -149,7 +149,10 @@ def test_drive_faults_in_the_cia402_fake(tmp_path, fault, reason):
                    # the fake's consumer time made short enough to lapse within the run
                    "sim: {device: 'scara+fake://?nodes=1,2&heartbeat_timeout_s=0.2'}\n"
                    f"faults: [{{kind: {fault}, at_s: 0.5, robot: arm}}]\n")
-    summary = Runner(load_experiment(exp), RunOptions(out=tmp_path / "o", progress=False)).run()
+    # a lost heartbeat is timed by the drives' wall clock: pace the run by it too, so the
+    # consumer time (0.2 s) surely runs out within the 0.5 s left however fast lockstep goes
+    summary = Runner(load_experiment(exp), RunOptions(out=tmp_path / "o", progress=False,
+                                                      realtime=fault == "heartbeat_loss")).run()
     run = summary["runs"][0]
     folder = tmp_path / "o" / run["folder"]
     if reason is None:  # a warning is an event; the arm keeps running
