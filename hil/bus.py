@@ -101,32 +101,46 @@ def _signing_key(secret: bytes, identity: str) -> bytes:
     return hmac.new(secret, identity.encode(), hashlib.sha256).digest()
 
 
+def _mac(key: bytes, key_expr: str, payload: bytes) -> bytes:
+    return hmac.new(key, key_expr.encode() + b"\0" + payload, hashlib.sha256).digest()[:16]
+
+
 @dataclass(frozen=True)
 class RunAuth:
-    """One run's secrets: Zenoh logins by role and the key its samples are signed with."""
+    """One run's secrets: Zenoh logins by role and the key its samples are signed with.
 
-    logins: Mapping[str, tuple[str, str]]  # role (agent, recorder, control) → (user, password)
+    Roles: ``agent`` (the runner's own agents, one session), ``recorder``, ``control``, and
+    one ``agents@<i>`` per agent process (``groups``: the robots each process runs), whose
+    login may put only its own robots' keys and which gets only its own robots' signing keys.
+    """
+
+    logins: Mapping[str, tuple[str, str]]  # role → (user, password)
     secret: bytes
+    groups: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # agents@<i> → robots
 
     @classmethod
-    def generate(cls) -> RunAuth:
-        logins = {role: (f"hil-{role}-{secrets.token_hex(4)}", secrets.token_urlsafe(24))
-                  for role in ("agent", "recorder", "control")}
-        return cls(logins=logins, secret=secrets.token_bytes(32))
+    def generate(cls, groups: Iterable[Iterable[str]] = ()) -> RunAuth:
+        by_role = {f"agents@{i}": tuple(g) for i, g in enumerate(groups)}
+        roles = ("agent", "recorder", "control", *by_role)
+        logins = {role: (f"hil-{role.replace('@', '-')}-{secrets.token_hex(4)}",
+                         secrets.token_urlsafe(24)) for role in roles}
+        return cls(logins=logins, secret=secrets.token_bytes(32), groups=by_role)
 
     def signing_key(self, identity: str) -> bytes:
         return _signing_key(self.secret, identity)
 
     def sign(self, identity: str, key_expr: str, payload: bytes) -> bytes:
-        mac = hmac.new(self.signing_key(identity), key_expr.encode() + b"\0" + payload,
-                       hashlib.sha256)
-        return mac.digest()[:16]
+        return _mac(self.signing_key(identity), key_expr, payload)
 
     def valid(self, identity: str, key_expr: str, payload: bytes,
               attachment: bytes | None) -> bool:
         if attachment is None:
             return False
         return hmac.compare_digest(attachment, self.sign(identity, key_expr, payload))
+
+    def group_of(self, robot: str) -> str | None:
+        """The ``agents@<i>`` role whose process runs ``robot`` (None: run inline)."""
+        return next((role for role, robots in self.groups.items() if robot in robots), None)
 
 
 @dataclass
@@ -152,6 +166,9 @@ class BusEndpoints:
     #: The router's side of authentication and access control (RunBus's own session only).
     dictionary_file: str | None = None
     access_control: dict[str, Any] | None = field(default=None, repr=False)
+    #: An agent process's signing keys (identity → key) when it does not hold the run's
+    #: secret: it signs as its own robots only, and trusts the router's ACL for what it reads.
+    own_keys: dict[str, bytes] = field(default_factory=dict, repr=False)
 
     def for_user(self, identity: str) -> BusEndpoints:
         """These endpoints for a session signing as ``identity`` (``agent_F1``, ``recorder``):
@@ -159,7 +176,9 @@ class BusEndpoints:
         names when the router opens) and signs its samples with its own key."""
         if self.auth is None:
             return replace(self, identity=identity)
-        role = "agent" if identity.startswith("agent_") else identity
+        role = identity
+        if identity.startswith("agent_"):
+            role = self.auth.group_of(identity[len("agent_"):]) or "agent"
         if role not in self.auth.logins:
             raise HilError(f"bus: no login for '{identity}' on this run")
         user, password = self.auth.logins[role]
@@ -167,8 +186,11 @@ class BusEndpoints:
 
     def sign(self, key_expr: str, payload: bytes) -> bytes | None:
         """The attachment for a sample this session puts (None without run credentials)."""
-        if self.auth is None or self.identity is None:
+        if self.identity is None:
             return None
+        if self.auth is None:
+            key = self.own_keys.get(self.identity)
+            return None if key is None else _mac(key, key_expr, payload)
         return self.auth.sign(self.identity, key_expr, payload)
 
 
@@ -178,9 +200,9 @@ def expected_publisher(prefix: str, key_expr: str) -> str | None:
     if rest is None:
         return None
     kind, _, robot = rest.partition("/")
-    if kind == "aux" and robot and "/" not in robot:
+    if kind in ("aux", "want") and robot and "/" not in robot:
         return f"agent_{robot}"
-    if kind in ("state", "cmd", "event", "link_stats"):
+    if kind in ("state", "cmd", "event", "link_stats", "tick"):
         return RUNNER
     return None
 
@@ -224,35 +246,46 @@ def zenoh_config(endpoints: BusEndpoints) -> zenoh.Config:
 
 
 def run_access_control(prefix: str, auth: RunAuth) -> dict[str, Any]:
-    """The router's ACL: default deny; agents put only aux, the recorder only subscribes, the
-    control login (``hil stop``) puts only ``<prefix>/control/stop``."""
+    """The router's ACL: default deny; the runner's own agents put aux and answers, an agent
+    process only its own robots' (``auth.groups``), the recorder only subscribes, the control
+    login (``hil stop``) puts only ``<prefix>/control/stop``."""
     p = prefix
     agent_user, recorder_user = auth.logins["agent"][0], auth.logins["recorder"][0]
-    return {
-        "enabled": True,
-        "default_permission": "deny",
-        "rules": [
-            {"id": "agent_put", "permission": "allow", "messages": ["put"],
-             "flows": ["ingress"], "key_exprs": [f"{p}/aux/*"]},
-            {"id": "agent_alive", "permission": "allow", "messages": ["liveliness_token"],
-             "flows": ["ingress"], "key_exprs": [f"{p}/alive/*"]},
-            {"id": "agent_sub", "permission": "allow", "messages": ["declare_subscriber"],
-             "flows": ["ingress"], "key_exprs": [f"{p}/state/*", f"{p}/aux/*"]},
-            {"id": "recorder_sub", "permission": "allow", "messages": ["declare_subscriber"],
-             "flows": ["ingress"], "key_exprs": [f"{p}/**"]},
-            {"id": "control_put", "permission": "allow", "messages": ["put"],
-             "flows": ["ingress"], "key_exprs": [f"{p}/control/stop"]},
-            {"id": "deliver", "permission": "allow", "messages": ["put", "declare_subscriber"],
-             "flows": ["egress"], "key_exprs": [f"{p}/**"]},
-        ],
-        "subjects": [{"id": "agents", "usernames": [agent_user]},
-                     {"id": "recorder", "usernames": [recorder_user]},
-                     {"id": "control", "usernames": [auth.logins["control"][0]]}],
-        "policies": [{"rules": ["agent_put", "agent_alive", "agent_sub", "deliver"],
-                      "subjects": ["agents"]},
-                     {"rules": ["recorder_sub", "deliver"], "subjects": ["recorder"]},
-                     {"rules": ["control_put"], "subjects": ["control"]}],
-    }
+    reads = [f"{p}/state/*", f"{p}/aux/*", f"{p}/tick"]
+    rules: list[dict[str, Any]] = [
+        {"id": "agent_put", "permission": "allow", "messages": ["put"], "flows": ["ingress"],
+         "key_exprs": [f"{p}/aux/*", f"{p}/want/*"]},
+        {"id": "agent_alive", "permission": "allow", "messages": ["liveliness_token"],
+         "flows": ["ingress"], "key_exprs": [f"{p}/alive/*"]},
+        {"id": "agent_sub", "permission": "allow", "messages": ["declare_subscriber"],
+         "flows": ["ingress"], "key_exprs": reads},
+        {"id": "recorder_sub", "permission": "allow", "messages": ["declare_subscriber"],
+         "flows": ["ingress"], "key_exprs": [f"{p}/**"]},
+        {"id": "control_put", "permission": "allow", "messages": ["put"],
+         "flows": ["ingress"], "key_exprs": [f"{p}/control/stop"]},
+        {"id": "deliver", "permission": "allow", "messages": ["put", "declare_subscriber"],
+         "flows": ["egress"], "key_exprs": [f"{p}/**"]},
+    ]
+    subjects = [{"id": "agents", "usernames": [agent_user]},
+                {"id": "recorder", "usernames": [recorder_user]},
+                {"id": "control", "usernames": [auth.logins["control"][0]]}]
+    policies = [{"rules": ["agent_put", "agent_alive", "agent_sub", "deliver"],
+                 "subjects": ["agents"]},
+                {"rules": ["recorder_sub", "deliver"], "subjects": ["recorder"]},
+                {"rules": ["control_put"], "subjects": ["control"]}]
+    for role, robots in auth.groups.items():  # an agent process: its own robots' keys only
+        rid = role.replace("@", "_")
+        rules += [
+            {"id": f"{rid}_put", "permission": "allow", "messages": ["put"],
+             "flows": ["ingress"],
+             "key_exprs": [f"{p}/{kind}/{r}" for r in robots for kind in ("aux", "want")]},
+            {"id": f"{rid}_alive", "permission": "allow", "messages": ["liveliness_token"],
+             "flows": ["ingress"], "key_exprs": [f"{p}/alive/{r}" for r in robots]}]
+        subjects.append({"id": rid, "usernames": [auth.logins[role][0]]})
+        policies.append({"rules": [f"{rid}_put", f"{rid}_alive", "agent_sub", "deliver"],
+                         "subjects": [rid]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
 
 
 def _host_of(endpoint: str) -> str:
@@ -489,13 +522,13 @@ class RunBus:
     default), its publishers, and the endpoints for the run's other sessions."""
 
     def __init__(self, prefix: str, endpoints: BusEndpoints | None = None, *,
-                 closed: bool = True) -> None:
+                 closed: bool = True, agent_groups: Iterable[Iterable[str]] = ()) -> None:
         self.prefix = prefix.rstrip("/")
         if endpoints is None or not endpoints.listen:
             port = free_port()
             endpoints = replace(endpoints or BusEndpoints(),
                                 listen=[f"tcp/127.0.0.1:{port}"])
-        self.auth: RunAuth | None = RunAuth.generate() if closed else None
+        self.auth: RunAuth | None = RunAuth.generate(agent_groups) if closed else None
         self._dir: str | None = None
         self._closed = False
         if self.auth is not None:

@@ -12,7 +12,7 @@ from hil.errors import HilError
 
 #: Modules that add their own subcommands with ``register(subparsers)``.
 _PLUGINS = ("hil.cli_run", "hil.cli_stop", "hil.cli_epuck", "hil.cli_vision", "hil.cli_scara",
-            "hil.cli_lab", "hil.cli_sweep", "hil.docs")
+            "hil.cli_lab", "hil.cli_sweep", "hil.cli_agent", "hil.docs")
 
 
 _EPILOG = """\

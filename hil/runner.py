@@ -31,6 +31,8 @@ from drivers.base import Device
 from drivers.errors import DeviceError, SafetyStop
 from drivers.factory import open_device
 from hil import control_file
+from hil.agent_host import AgentHost, Answer
+from hil.agent_proc import AgentProcesses, groups_of
 from hil.bus import (
     AgentPort,
     AgentSession,
@@ -72,6 +74,9 @@ class RunOptions:
     lockstep_timeout_s: float = 10.0
     #: Serve the run live on the Foxglove WebSocket protocol at ``HOST:PORT`` (None: not).
     live: str | None = None
+    #: Where the agents run: ``inline`` (in this process, one bus session) or ``process``
+    #: (one ``hil agent`` process per robot, over the bus: hil/agent_proc.py).
+    agents: str = "inline"
 
 
 @dataclass
@@ -114,6 +119,8 @@ class _Tap:
                 self.rejections.append(f"{sample.key_expr}: {reason}")
             return
         kind = str(sample.key_expr)[len(self.prefix) + 1:].split("/", 1)[0]
+        if kind in ("tick", "want"):
+            return  # the agent processes' barrier: the command rows record what was asked
         raw = sample.payload.to_bytes()
         msg = decode(raw)
         with self._cond:
@@ -239,6 +246,15 @@ class Runner:
         self._sent: dict[tuple[str, int], int] = {}
         self._sent_at: dict[int, dict[str, int]] = {}
         self._io: DeviceIO | None = None  # the loop's device I/O threads
+        self._host: AgentHost | None = None  # inline agents
+        self._procs: AgentProcesses | None = None  # agent processes (--agents process)
+        if options.agents not in ("inline", "process"):
+            raise HilError(f"--agents {options.agents}: inline or process")
+        if options.agents == "process":
+            for f in exp.faults:
+                if f.kind == "killed_agent" and f.duration_s is not None:
+                    raise HilError(f"{exp.path}: faults: a killed_agent fault with duration_s "
+                                   "needs --agents inline (a killed agent process stays dead)")
 
     def _pose_context(self, pose: PoseSpec, world: World | None = None,
                       devices: Mapping[str, Device] | None = None) -> PoseContext:
@@ -375,7 +391,7 @@ class Runner:
         devices: dict[str, Device] = {}  # filled as they open: a failure stops those open
         with ExitStack() as stack:
             stack.callback(recorder.close)
-            bus, tap, ports = self._open_bus(stack, f"hil/{self.run_id}/{spec.label}", agents)
+            bus, tap, ports = self._open_bus(stack, spec, agents)
             # devices last in, first out: they are stopped and closed before the bus goes
             self._open_devices(stack, devices, clock, world)
             check_commands(agents, devices)
@@ -396,11 +412,14 @@ class Runner:
         outcome.wall_time_s = time.perf_counter() - wall0
         return self._score(spec, folder, outcome)
 
-    def _open_bus(self, stack: ExitStack, prefix: str, agents: list[AgentLogic]) -> tuple[
+    def _open_bus(self, stack: ExitStack, spec: RunSpec, agents: list[AgentLogic]) -> tuple[
             RunBus, _Tap, dict[str, AgentPort]]:
         """The run's bus (stop requests heard, its control file written), the recorder's tap
-        and the agents' ports, joined."""
-        bus = stack.enter_context(RunBus(prefix, self.opts.endpoints))
+        and the agents (inline ports, or ``hil agent`` processes), joined."""
+        prefix = f"hil/{self.run_id}/{spec.label}"
+        process = self.opts.agents == "process"
+        groups = groups_of(a.robot for a in agents) if process else []
+        bus = stack.enter_context(RunBus(prefix, self.opts.endpoints, agent_groups=groups))
         bus.on_stop(lambda msg: self.interrupt.set(str(msg.get("by", "hil stop")),
                                                    msg.get("t_unix_s")))
         for path in control_file.write(self.opts.out, self.run_id, prefix,
@@ -410,11 +429,23 @@ class Runner:
         tap = _Tap(peer, prefix, bus.check)
         stack.callback(tap.close)
         bus.watch_liveliness()
-        ports = self._open_ports(stack, agents, peer, prefix)
+        ports: dict[str, AgentPort] = {}
+        self._host, self._procs = None, None
+        if process:
+            self._procs = AgentProcesses(bus, groups, self.opts.out / spec.label)
+            stack.callback(self._procs.close)
+            study = type(self.exp.study)
+            self._procs.start(self.exp.path, (self.exp.study.name,
+                                              f"{study.__module__}:{study.__qualname__}"),
+                              spec.label, self.seed)
+        else:
+            ports = self._open_ports(stack, agents, peer, prefix)
+            self._host = AgentHost(agents, ports, self.faults)
         self._join(bus, tap, agents, ports)
-        for robot in ports:
-            if not bus.wait_liveliness(robot, True, self.opts.lockstep_timeout_s):
-                raise HilError(f"bus: agent {robot}'s liveliness token did not reach the runner")
+        for agent in agents:
+            if not bus.wait_liveliness(agent.robot, True, self.opts.lockstep_timeout_s):
+                raise HilError(f"bus: agent {agent.robot}'s liveliness token did not reach the "
+                               "runner")
         return bus, tap, ports
 
     def _drive(self, spec: RunSpec, clock: Clock, world: World | None,
@@ -509,19 +540,28 @@ class Runner:
     def _join(self, bus: RunBus, tap: _Tap, agents: list[AgentLogic],
               ports: Mapping[str, AgentPort]) -> None:
         """Send hello samples until every subscriber has seen one: no first sample is lost."""
-        deadline = time.monotonic() + self.opts.lockstep_timeout_s
+        procs = self._procs
+        # an agent process starts Python and loads the experiment first
+        wait_s = self.opts.lockstep_timeout_s + (20.0 if procs is not None else 0.0)
+        deadline = time.monotonic() + wait_s
         robots = sorted({s for a in agents for s in a.state_inputs} | set(self.exp.robots))
         # every agent may publish aux: the tap must hear each of those sessions too
-        wanted = {f"state/{r}" for r in robots} | {f"aux/{r}" for r in ports}
+        wanted = {f"state/{r}" for r in robots} | {f"aux/{a.robot}" for a in agents}
         while True:
             for r in robots:
                 bus.put(bus.key("state", r), {"robot": r, "hello": True, "tick": -1, "t_s": 0})
             for r, port in ports.items():
                 port.publish_aux({"robot": r, "hello": True, "tick": -1, "t_s": 0})
+            if procs is not None:
+                procs.hello()
             time.sleep(0.005)
-            ready = all(p.states.joined() and p.aux.joined() for p in ports.values())
+            ready = all(p.states.joined() and p.aux.joined() for p in ports.values()) and \
+                (procs is None or procs.joined())
             if ready and wanted <= tap.hello:
                 return
+            failed = procs.failed_to_start() if procs is not None else None
+            if failed is not None:
+                raise HilError(failed)
             if time.monotonic() > deadline:
                 raise HilError("bus: agents did not join the run's Zenoh session in time")
 
@@ -541,12 +581,12 @@ class Runner:
                 t = clock.now() if not lockstep else k * dt
                 self._tick, self._t = k, t
                 self._faults_at(k, t, devices, bus, pose, ports)
-                self._watch_agents(k, t, ports, bus)
+                self._watch_agents(k, t, agents, bus)
                 self._publish_states(k, t, self.faults.reading(t, pose.read(t)), prev, bus)
                 for robot, kind, detail in pose.drain_events():
                     self._event(bus, robot, k, t, kind, detail)
                 if k < ticks:
-                    self._agents_step(k, t, agents, ports, devices, bus, wait_s, lockstep, prev)
+                    self._agents_step(k, t, agents, devices, bus, wait_s, lockstep, prev)
                     seq = self._device_events(k, t, devices, bus, seq)
                     self._bus_rejections(k, t, ports, tap, bus)
                     if k % stats_every == 0:
@@ -608,61 +648,74 @@ class Runner:
         self._event(bus, "", k, t, "interrupted", f"stopped by {cause}", **latency)
 
     def _agents_step(self, k: int, t: float, agents: list[AgentLogic],
-                     ports: Mapping[str, AgentPort], devices: Mapping[str, Device], bus: RunBus,
-                     wait_s: float, lockstep: bool,
+                     devices: Mapping[str, Device], bus: RunBus, wait_s: float, lockstep: bool,
                      states_now: Mapping[str, Mapping[str, float]]) -> None:
-        received: dict[str, dict[str, Any]] = {}
-        late_own: set[str] = set()
-        lacking: dict[str, list[str]] = {}
-        for agent in agents:  # phase 1: local terms of coupled controllers
-            port = ports[agent.robot]
-            late = port.states.wait_tick(k, wait_s)
-            if late and lockstep:
-                raise BusTimeoutError(f"bus: {agent.robot} did not receive tick {k} from "
-                                      f"{', '.join(late)}")
-            states = self.faults.delivered(t, agent.robot, port.states.delivered(t))
-            if late:
-                self._event(bus, agent.robot, k, t, "late_state", ", ".join(late))
-                states = _stale_marked(states, late)
-                if agent.robot in late:
-                    late_own.add(agent.robot)
-                lacking[agent.robot] = [s for s in late if s not in states]
-            received[agent.robot] = states
-            if agent.robot in self._dead or lacking.get(agent.robot):
-                continue
-            pre = agent.pre(t, states)
-            if pre is not None:
-                port.publish_aux({"robot": agent.robot, "tick": k, "t_s": t, **pre})
+        """Every agent's answer of tick ``k`` (inline, or from its process), through the safety
+        layer, to every device at once."""
+        answers = self._answers(k, t, agents, bus, wait_s, lockstep)
+        jobs = []
+        for agent in agents:
+            answer = answers[agent.robot]
+            if answer.aux_sent:
                 self._count_sent("aux", k)
-        jobs = [self._command(agent, k, t, self._ask(agent, k, t, ports, devices,
-                                                     received[agent.robot], wait_s, lockstep,
-                                                     lacking.get(agent.robot, [])),
-                              devices.get(agent.robot), bus,
-                              _own_stale(states_now, agent.robot) if agent.robot in late_own
-                              else states_now)
-                for agent in agents]  # phase 2: commands, then every device at once
+            if answer.late:
+                self._event(bus, agent.robot, k, t, "late_state", ", ".join(answer.late))
+            device = devices.get(agent.robot)
+            cmd = self._resolve(answer, device, k, t, bus, lockstep)
+            seen = _own_stale(states_now, agent.robot) if agent.robot in answer.late \
+                else states_now
+            jobs.append(self._command(agent, k, t, cmd, device, bus, seen))
         self._apply(jobs, devices, bus)
 
-    def _ask(self, agent: AgentLogic, k: int, t: float, ports: Mapping[str, AgentPort],
-             devices: Mapping[str, Device], states: dict[str, Any], wait_s: float,
-             lockstep: bool, missing: list[str]) -> dict[str, float]:
-        """The agent's command of tick ``k``: zeros for a killed agent (its robot stops) or one
-        whose first sample of a robot it reads is late (``no_state``: nothing to hold yet)."""
-        device = devices.get(agent.robot)
+    def _answers(self, k: int, t: float, agents: list[AgentLogic], bus: RunBus, wait_s: float,
+                 lockstep: bool) -> dict[str, Answer]:
+        """Tick ``k``'s answers: the inline agents stepped here, or the agent processes'
+        answers as they came by the deadline (lockstep: the lockstep timeout)."""
+        if self._host is not None:
+            return {a.robot: a for a in self._host.step(k, t, wait_s, lockstep, self._dead)}
+        procs = self._procs
+        assert procs is not None
+        sent = procs.tick(k, t, wait_s, lockstep, self._dead)
+        budget = self.opts.lockstep_timeout_s if lockstep else self._deadline_s()
+        robots = [a.robot for a in agents if a.robot not in self._dead]
+        got = procs.gather(k, robots, sent + budget, bus.alive)
+        out = {}
+        for agent in agents:
+            r = agent.robot
+            if r in got:
+                out[r] = got[r]
+            elif r in self._dead or r not in bus.alive:
+                self._lose(r, k, t, bus)
+                out[r] = Answer(r, k, reason="agent_dead")
+            elif lockstep:
+                raise BusTimeoutError(f"bus: agent {r} did not answer tick {k}")
+            else:
+                out[r] = Answer(r, k, reason="missed_tick", compute_s=budget)
+        return out
+
+    def _deadline_s(self) -> float:
+        return self.limits.agent_deadline_s or 0.5 * self.exp.period_s
+
+    def _resolve(self, answer: Answer, device: Device | None, k: int, t: float, bus: RunBus,
+                 lockstep: bool) -> dict[str, float]:
+        """The answer's command, or zeros (its robot stops) for a dead agent, one without a
+        first sample of a robot it reads (``no_state``), or one that missed its tick."""
         zeros = dict.fromkeys(device.required_command_keys() if device else (), 0.0)
-        if agent.robot in self._dead:
+        if answer.reason == "agent_dead" or answer.robot in self._dead:
             return {**zeros, "agent_dead": 1.0}
-        if missing:
-            return {**zeros, "no_state": float(len(missing))}
-        port = ports[agent.robot]
-        aux: dict[str, dict[str, Any]] = {}
-        if agent.aux_inputs:
-            late = port.aux.wait_tick(k, wait_s, ignore=self._dead)
-            if late and lockstep:
-                raise BusTimeoutError(f"bus: {agent.robot} did not receive aux of tick {k} "
-                                      f"from {', '.join(late)}")
-            aux = {s: m for s, m in port.aux.delivered(t).items() if m.get("tick") == k}
-        return agent.command(t, states, aux)
+        if answer.reason == "no_state":
+            return {**zeros, "no_state": float(len(answer.missing))}
+        late = answer.reason == "missed_tick" or \
+            (not lockstep and answer.compute_s > self._deadline_s())
+        if answer.cmd is not None and not late:
+            return answer.cmd
+        self._event(bus, answer.robot, k, t, "agent_missed_tick",
+                    f"no command within {self._deadline_s():.3g} s (took "
+                    f"{answer.compute_s:.3g} s): the robot is stopped for the tick "
+                    f"({self.limits.on_agent_late})")
+        if self.limits.on_agent_late == "abort":
+            raise HilError(f"agent {answer.robot} missed tick {k} (t = {t:.3f} s)")
+        return {**zeros, "agent_missed": 1.0}
 
     def _command(self, agent: AgentLogic, k: int, t: float, cmd: dict[str, float],
                  device: Device | None, bus: RunBus,
@@ -703,19 +756,21 @@ class Runner:
         if error is not None:
             raise error
 
-    def _watch_agents(self, k: int, t: float, ports: Mapping[str, AgentPort],
-                      bus: RunBus) -> None:
+    def _watch_agents(self, k: int, t: float, agents: list[AgentLogic], bus: RunBus) -> None:
         """An agent whose liveliness token went (its process died) has its robot stopped for
         the rest of the run, or ends the run (``safety.on_agent_lost``)."""
-        for robot in ports:
-            if robot in bus.alive or robot in self._dead:
-                continue
-            self._dead.add(robot)
-            self._event(bus, robot, k, t, "agent_lost", "liveliness token gone: the robot is "
-                        f"stopped ({self.limits.on_agent_lost})")
-            if self.limits.on_agent_lost == "abort":
-                raise HilError(f"agent {robot} lost (its liveliness token went) at t = "
-                               f"{t:.3f} s")
+        for agent in agents:
+            if agent.robot not in bus.alive:
+                self._lose(agent.robot, k, t, bus)
+
+    def _lose(self, robot: str, k: int, t: float, bus: RunBus) -> None:
+        if robot in self._dead:
+            return
+        self._dead.add(robot)
+        self._event(bus, robot, k, t, "agent_lost", "liveliness token gone: the robot is "
+                    f"stopped ({self.limits.on_agent_lost})")
+        if self.limits.on_agent_lost == "abort":
+            raise HilError(f"agent {robot} lost (its liveliness token went) at t = {t:.3f} s")
 
     def _faults_at(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus,
                    pose: Any, ports: Mapping[str, AgentPort]) -> None:
@@ -728,7 +783,10 @@ class Runner:
             if f.kind in DEVICE_FAULTS and f.robot is not None:
                 devices[f.robot].inject_fault(f.kind)
             elif f.kind == "killed_agent" and f.robot is not None:
-                ports[f.robot].drop_liveliness()  # as its process dying would
+                if self._procs is not None:
+                    self._procs.kill(f.robot)  # SIGKILL: the router sees the process go
+                else:
+                    ports[f.robot].drop_liveliness()  # as its process dying would
                 bus.wait_liveliness(f.robot, False, 2.0)  # seen at this tick: deterministic
             elif f.kind == "foreign_state" and f.robot is not None:
                 forge_samples(bus, f.robot, k, t)
@@ -752,6 +810,8 @@ class Runner:
                 self._event(bus, robot, k, t, kind, detail)
         for detail in tap.drain_rejections():
             self._event(bus, "", k, t, "bus_rejected_by_recorder", detail)
+        for detail in self._procs.drain_rejections() if self._procs is not None else ():
+            self._event(bus, "", k, t, "bus_unknown_publisher", detail)
 
     def _device_events(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus,
                        seq: int) -> int:
@@ -804,12 +864,6 @@ class Runner:
             except Exception:  # noqa: BLE001
                 sent[name] = False
         return sent
-
-
-def _stale_marked(states: Mapping[str, Any], late: list[str]) -> dict[str, Any]:
-    """The states an agent received, those of ``late`` sources (last sample, not this
-    tick's) marked ``stale`` = 1."""
-    return {src: ({**msg, "stale": 1.0} if src in late else msg) for src, msg in states.items()}
 
 
 def _own_stale(states_now: Mapping[str, Mapping[str, float]], robot: str) -> dict[

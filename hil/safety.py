@@ -59,6 +59,13 @@ class SafetySection(Section):
     on_agent_lost: Literal["stop_robot", "abort"] = Field("stop_robot", description=(
         "what an agent whose liveliness token goes (its process died) does: its robot is "
         "stopped for the rest of the run, or the run ends failed"))
+    agent_deadline_s: float | None = Field(None, gt=0, description=(
+        "wall clock: an agent's command must be ready this long after its tick began (an "
+        "agent process's answer must have arrived; an inline controller must have computed "
+        "it), or its robot is stopped for the tick; default half the period [s]"))
+    on_agent_late: Literal["stop_robot", "abort"] = Field("stop_robot", description=(
+        "what an agent that misses its tick does: its robot is stopped for that tick, or the "
+        "run ends failed"))
 
     @field_validator("geofence_m")
     @classmethod
@@ -77,7 +84,7 @@ class SafetySection(Section):
 
 
 _SCALARS = ("max_wheel_speed_rad_s", "max_speed_m_s", "max_turn_rate_rad_s", "max_accel_m_s2",
-            "min_distance_m", "max_torque_nm", "stale_pose_s")
+            "min_distance_m", "max_torque_nm", "stale_pose_s", "agent_deadline_s")
 
 
 def tightened(base: SafetySection, lab: SafetySection, where: str) -> SafetySection:
@@ -108,7 +115,7 @@ def tightened(base: SafetySection, lab: SafetySection, where: str) -> SafetySect
     for joint, (lo, hi) in lab.joint_limits_rad.items():
         blo, bhi = base.joint_limits_rad.get(joint, [-math.inf, math.inf])
         merged["joint_limits_rad"][joint] = [max(lo, blo), min(hi, bhi)]
-    for policy in ("on_stale", "on_agent_lost"):
+    for policy in ("on_stale", "on_agent_lost", "on_agent_late"):
         if getattr(lab, policy) == "abort":
             merged[policy] = "abort"
     return SafetySection.model_validate(merged)

@@ -1,0 +1,307 @@
+"""Agents as processes (``hil run --agents process``, ``hil agent``): each agent process joins
+the run's bus with a login of its own, runs its robots' controllers tick by tick, and answers
+the runner with their commands; the runner keeps the devices and the safety layer.
+
+The tick barrier over the bus: the runner puts the tick's states, then ``<prefix>/tick``
+(``{tick, t_s, wait_s, lockstep, dead}``); every agent process steps its agents (``AgentHost``:
+the same code as inline) and puts one answer per robot on ``<prefix>/want/<robot>``; the runner
+waits for every live agent's answer (lockstep: as long as it takes, up to the lockstep timeout;
+wall clock: until ``safety.agent_deadline_s``), so a seeded run gives the same commands as
+inline. ``{"end": true}`` on the tick key ends the processes.
+
+An agent process's login may put only its own robots' aux and answers and hold only their
+liveliness tokens (the router's ACL, ``RunAuth.groups``), and it gets only their signing keys:
+it cannot sign as another robot or as the runner. A process that dies drops its tokens; the
+runner sees that through liveliness (``safety.on_agent_lost``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterable, Mapping
+from dataclasses import asdict
+from pathlib import Path
+from typing import IO, Any
+
+import zenoh
+
+from hil.agent_host import AgentHost, Answer
+from hil.bus import AgentPort, AgentSession, BusEndpoints, RunBus, decode, encode
+from hil.errors import HilError
+from hil.faults import FaultPlan
+
+#: How long an agent process waits for the next tick before it takes the runner for gone [s].
+IDLE_S = 30.0
+
+
+class AgentProcesses:
+    """The runner's side: the agent processes of one run and their answers."""
+
+    def __init__(self, bus: RunBus, groups: list[tuple[str, ...]], folder: Path) -> None:
+        self.bus = bus
+        self.groups = groups
+        self.folder = folder
+        self.robots = [r for g in groups for r in g]
+        self._cond = threading.Condition()
+        self._answers: dict[int, dict[str, Answer]] = {}
+        self.ready: set[str] = set()
+        self.rejected: list[str] = []
+        self._procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._logs: list[IO[bytes]] = []
+        self._log_of: dict[str, Path] = {}
+        self._tick_key = bus.key("tick")
+        self._sub = bus.session.declare_subscriber(bus.key("want", "*"), self._on_answer)
+        self._join_dir: str | None = None
+
+    def _on_answer(self, sample: zenoh.Sample) -> None:
+        why = self.bus.check(sample)
+        try:
+            msg = decode(sample.payload.to_bytes()) if why is None else {}
+            robot = str(msg.get("robot", ""))
+            answer = None if msg.get("hello") or why else Answer.from_message(msg)
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            why = f"{sample.key_expr}: bad answer ({str(exc)[:80]})"
+        with self._cond:
+            if why is not None:
+                self.rejected.append(why)
+            elif answer is None:
+                self.ready.add(robot)
+            elif robot in self.robots:
+                self._answers.setdefault(answer.tick, {})[robot] = answer
+            self._cond.notify_all()
+
+    def join_data(self, group: tuple[str, ...], experiment: Path, study: tuple[str, str],
+                  label: str, seed: int) -> dict[str, Any]:
+        """What ``hil agent --join`` reads: the run, its bus and this process's login/keys."""
+        auth = self.bus.auth
+        peer = self.bus.peer_endpoints()
+        data: dict[str, Any] = {"experiment": str(experiment.resolve()), "study": list(study),
+                                "label": label, "seed": seed, "prefix": self.bus.prefix,
+                                "connect": peer.connect, "zenoh": peer.extra_json5,
+                                "robots": list(group), "user": None, "password": None,
+                                "keys": {}}
+        if auth is not None:
+            role = auth.group_of(group[0])
+            assert role is not None
+            data["user"], data["password"] = auth.logins[role]
+            data["keys"] = {r: auth.signing_key(f"agent_{r}").hex() for r in group}
+        return data
+
+    def start(self, experiment: Path, study: tuple[str, str], label: str, seed: int) -> None:
+        """One ``hil agent`` process per group; its join file 0600 in a private 0700 dir
+        (removed at close), its output in ``agent_<robots>.log`` of the run's folder."""
+        self._join_dir = tempfile.mkdtemp(prefix="hil-agents-")
+        for group in self.groups:
+            path = Path(self._join_dir) / f"{'_'.join(group)}.json"
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                json.dump(self.join_data(group, experiment, study, label, seed), fh)
+            log_path = self.folder / f"agent_{'_'.join(group)}.log"
+            log = open(log_path, "wb")  # noqa: SIM115 - the process writes it until close
+            self._logs.append(log)
+            proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "agent", "--join",
+                                     str(path)],
+                                    stdin=subprocess.DEVNULL, stdout=log, stderr=log,
+                                    start_new_session=True)  # Ctrl-C reaches the runner only
+            for robot in group:
+                self._procs[robot] = proc
+                self._log_of[robot] = log_path
+
+    def joined(self) -> bool:
+        with self._cond:
+            return self.ready >= set(self.robots)
+
+    def failed_to_start(self) -> str | None:
+        """A process that exited before joining, with the last line of its log."""
+        for robot, proc in self._procs.items():
+            if proc.poll() is not None and robot not in self.ready:
+                log = self._log_of[robot]
+                lines = log.read_text(errors="replace").strip().splitlines() \
+                    if log.exists() else []
+                return f"agent {robot}'s process exited ({proc.returncode})" + \
+                    (f": {lines[-1]}" if lines else "")
+        return None
+
+    def drain_rejections(self) -> list[str]:
+        """Answers refused (not signed by their robot's agent, not well formed)."""
+        with self._cond:
+            out, self.rejected = self.rejected, []
+        return out
+
+    def hello(self) -> None:
+        self.bus.put(self._tick_key, {"hello": True, "tick": -1, "t_s": 0})
+
+    def tick(self, k: int, t: float, wait_s: float, lockstep: bool,
+             dead: Iterable[str]) -> float:
+        """Put tick ``k``'s barrier; when it was sent (``time.monotonic``)."""
+        self.bus.put(self._tick_key, {"tick": k, "t_s": t, "wait_s": wait_s,
+                                      "lockstep": lockstep, "dead": sorted(dead)})
+        return time.monotonic()
+
+    def gather(self, k: int, robots: Iterable[str], deadline: float,
+               alive: set[str]) -> dict[str, Answer]:
+        """The answers of tick ``k`` that came by ``deadline`` (``time.monotonic``); stops
+        waiting for a robot whose agent's liveliness went."""
+        wanted = set(robots)
+
+        def done() -> bool:
+            got = self._answers.get(k, {})
+            return all(r in got or r not in alive for r in wanted)
+
+        with self._cond:
+            self._cond.wait_for(done, timeout=max(0.0, deadline - time.monotonic()))
+            got = self._answers.pop(k, {})
+            for old in [tick for tick in self._answers if tick < k]:
+                del self._answers[old]  # late answers of past ticks: never applied
+            return {r: a for r, a in got.items() if r in wanted}
+
+    def wake(self) -> None:
+        """Liveliness changed: a ``gather`` waiting for a dead agent stops waiting."""
+        with self._cond:
+            self._cond.notify_all()
+
+    def kill(self, robot: str) -> None:
+        """SIGKILL the process of ``robot`` (the ``killed_agent`` fault)."""
+        proc = self._procs.get(robot)
+        if proc is not None and proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+
+    def close(self) -> None:
+        try:
+            self.bus.put(self._tick_key, {"end": True, "tick": -1, "t_s": 0})
+        except Exception:  # noqa: BLE001 - a closed bus: the processes time out by themselves
+            pass
+        deadline = time.monotonic() + 3.0
+        for proc in set(self._procs.values()):
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self._sub.undeclare()
+        for log in self._logs:
+            log.close()
+        if self._join_dir is not None:
+            for f in Path(self._join_dir).glob("*.json"):
+                f.unlink(missing_ok=True)
+            os.rmdir(self._join_dir)
+            self._join_dir = None
+
+
+def groups_of(robots: Iterable[str], per_process: int = 1) -> list[tuple[str, ...]]:
+    """The robots with agents, ``per_process`` to a process, in order."""
+    names = list(robots)
+    return [tuple(names[i:i + per_process]) for i in range(0, len(names), per_process)]
+
+
+# ---------------------------------------------------------------------------------------------
+# the agent process's side
+def read_join(path: Path) -> dict[str, Any]:
+    try:
+        data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+        for key in ("experiment", "study", "label", "seed", "prefix", "connect", "robots"):
+            data[key]  # noqa: B018 - presence
+    except (OSError, ValueError) as exc:
+        raise HilError(f"{path}: cannot read the join file ({exc})") from None
+    except KeyError as exc:
+        raise HilError(f"{path}: not a hil join file (no {exc})") from None
+    return data
+
+
+def serve(data: Mapping[str, Any], connect: list[str] | None = None) -> int:
+    """Run the join file's robots' agents until the runner ends the run (0) or is gone (1)."""
+    from hil.experiment import load_experiment
+    from hil.studies import register_study
+
+    name, target = data["study"]
+    register_study(name, target)  # the class the runner used, even a test's own study
+    exp = load_experiment(data["experiment"])
+    spec = next((s for s in exp.study.runs() if s.label == data["label"]), None)
+    if spec is None:
+        raise HilError(f"{data['experiment']}: no run {data['label']}")
+    robots = list(data["robots"])
+    agents = [a for a in exp.study.agents(spec) if a.robot in robots]
+    endpoints = BusEndpoints(listen=[], connect=list(connect or data["connect"]), mode="client",
+                             user=data.get("user"), password=data.get("password"),
+                             extra_json5=dict(data.get("zenoh", {})),
+                             own_keys={f"agent_{r}": bytes.fromhex(k)
+                                       for r, k in data.get("keys", {}).items()})
+    prefix = str(data["prefix"])
+    ticks: queue.Queue[dict[str, Any]] = queue.Queue()
+    with AgentSession(endpoints, prefix) as shared:
+        ports = {a.robot: AgentPort(
+            a.robot, endpoints, prefix, state_inputs=a.state_inputs, aux_inputs=a.aux_inputs,
+            links={s: asdict(exp.link(s, a.robot)) for s in a.state_inputs if s != a.robot},
+            seed=int(data["seed"]), session=shared) for a in agents}
+        sub = shared.session.declare_subscriber(
+            f"{prefix}/tick", lambda s: ticks.put(decode(s.payload.to_bytes())))
+        try:
+            host = AgentHost(agents, ports, FaultPlan(list(exp.faults)))
+            answer = _Answerer(shared, ports, prefix)
+            first = _join(ticks, ports, answer)
+            return _serve_ticks(first, ticks, host, answer)
+        finally:
+            sub.undeclare()
+            for port in ports.values():
+                port.close()
+
+
+class _Answerer:
+    """Puts each robot's answer, signed as its agent."""
+
+    def __init__(self, shared: AgentSession, ports: Mapping[str, AgentPort],
+                 prefix: str) -> None:
+        self.ports = ports
+        self._keys = {r: f"{prefix}/want/{r}" for r in ports}
+        self._pubs = {r: shared.publisher(key) for r, key in self._keys.items()}
+
+    def put(self, robot: str, msg: Mapping[str, Any]) -> None:
+        payload = encode(msg)
+        self._pubs[robot].put(payload, attachment=self.ports[robot].endpoints.sign(
+            self._keys[robot], payload))
+
+
+def _join(ticks: queue.Queue[dict[str, Any]], ports: Mapping[str, AgentPort],
+          answer: _Answerer) -> dict[str, Any]:
+    """Say hello (aux to the recorder and the other agents; ``want`` to the runner once this
+    process hears the runner and every robot it reads) until the first tick comes."""
+    heard = False
+    deadline = time.monotonic() + IDLE_S
+    while time.monotonic() < deadline:
+        for robot, port in ports.items():
+            port.publish_aux({"robot": robot, "hello": True, "tick": -1, "t_s": 0})
+            if heard and port.states.joined() and port.aux.joined():
+                answer.put(robot, {"robot": robot, "hello": True, "tick": -1})
+        try:
+            msg = ticks.get(timeout=0.01)
+        except queue.Empty:
+            continue
+        if msg.get("hello"):
+            heard = True
+        else:
+            return msg
+    raise HilError("agent: no tick from the runner: is the run still going?")
+
+
+def _serve_ticks(msg: dict[str, Any], ticks: queue.Queue[dict[str, Any]], host: AgentHost,
+                 answer: _Answerer) -> int:
+    while not msg.get("end"):
+        if not msg.get("hello"):
+            k = int(msg["tick"])
+            for ans in host.step(k, float(msg["t_s"]), float(msg["wait_s"]),
+                                 bool(msg["lockstep"]), msg.get("dead", ())):
+                answer.put(ans.robot, {**ans.message(), "t_s": float(msg["t_s"])})
+        try:
+            msg = ticks.get(timeout=IDLE_S)
+        except queue.Empty:
+            print("hil agent: no tick for 30 s: the runner is gone", file=sys.stderr)
+            return 1
+    return 0
