@@ -157,16 +157,14 @@ class AgentProcesses:
             return all(r in got or r not in alive for r in wanted)
 
         with self._cond:
-            self._cond.wait_for(done, timeout=max(0.0, deadline - time.monotonic()))
+            # liveliness changes on Zenoh's thread without telling this condition: look again
+            # every few ms, so a dead agent costs that much, not the whole timeout
+            while not done() and time.monotonic() < deadline:
+                self._cond.wait(timeout=min(0.005, max(0.0, deadline - time.monotonic())))
             got = self._answers.pop(k, {})
             for old in [tick for tick in self._answers if tick < k]:
                 del self._answers[old]  # late answers of past ticks: never applied
             return {r: a for r, a in got.items() if r in wanted}
-
-    def wake(self) -> None:
-        """Liveliness changed: a ``gather`` waiting for a dead agent stops waiting."""
-        with self._cond:
-            self._cond.notify_all()
 
     def kill(self, robot: str) -> None:
         """SIGKILL the process of ``robot`` (the ``killed_agent`` fault)."""

@@ -768,7 +768,7 @@ class Runner:
             return
         self._dead.add(robot)
         self._event(bus, robot, k, t, "agent_lost", "liveliness token gone: the robot is "
-                    f"stopped ({self.limits.on_agent_lost})")
+                    f"stopped ({self.limits.on_agent_lost})", detected_unix_s=time.time())
         if self.limits.on_agent_lost == "abort":
             raise HilError(f"agent {robot} lost (its liveliness token went) at t = {t:.3f} s")
 

@@ -3,6 +3,7 @@ speed from the leader's x as delivered by the bus. Every agent records what it r
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -29,11 +30,15 @@ class Leader(AgentLogic):
 class Follower(AgentLogic):
     command_keys = ("wheel_left_rad_s", "wheel_right_rad_s")
 
-    def __init__(self, name: str, leader: str, gain: float) -> None:
+    def __init__(self, name: str, leader: str, gain: float, slow: tuple[float, float] = (0, 0),
+                 ) -> None:
         super().__init__(name, (name, leader))
         self.leader, self.gain = leader, gain
+        self.slow_from_s, self.slow_s = slow
 
     def command(self, t_s, states, aux):
+        if self.slow_s and self.slow_from_s - 1e-9 <= t_s < self.slow_from_s + 0.05:
+            time.sleep(self.slow_s)  # a controller that overruns its tick once
         lead = states.get(self.leader)
         RECEIVED.append({"t_s": t_s, "robot": self.robot,
                          "leader_tick": None if lead is None else lead["tick"],
@@ -47,6 +52,9 @@ class FollowSection(Section):
     gain: float
     speed_rad_s: float = 1.0
     controllers: list[str] = ["P"]
+    #: The follower's controller takes ``slow_s`` [s] once, at ``slow_from_s`` [s].
+    slow_from_s: float = 0.0
+    slow_s: float = 0.0
 
 
 class FollowConfig(Section):
@@ -62,6 +70,7 @@ class FollowStudy(Study[FollowConfig]):
         self.gain = config.follow.gain
         self.speed = config.follow.speed_rad_s
         self.controllers = config.follow.controllers
+        self.slow = (config.follow.slow_from_s, config.follow.slow_s)
         self.robots = dict(setup.robots)
 
     def runs(self):
@@ -75,7 +84,7 @@ class FollowStudy(Study[FollowConfig]):
         return world
 
     def agents(self, run):
-        return [Leader("L", self.speed), Follower("F", "L", self.gain)]
+        return [Leader("L", self.speed), Follower("F", "L", self.gain, self.slow)]
 
     def metrics(self, data: RunData):
         f = data.states["F"]
