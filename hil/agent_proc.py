@@ -60,8 +60,10 @@ class AgentProcesses:
         self._tick_key = bus.key("tick")
         self._sub = bus.session.declare_subscriber(bus.key("want", "*"), self._on_answer)
         self._join_dir: str | None = None
+        self._offsets: dict[str, list[float]] = {}
 
     def _on_answer(self, sample: zenoh.Sample) -> None:
+        received_unix_s = time.time()
         why = self.bus.check(sample)
         try:
             msg = decode(sample.payload.to_bytes()) if why is None else {}
@@ -76,6 +78,9 @@ class AgentProcesses:
                 self.ready.add(robot)
             elif robot in self.robots:
                 self._answers.setdefault(answer.tick, {})[robot] = answer
+                if sample.timestamp is not None:  # the agent's session stamps its samples
+                    sent = sample.timestamp.get_time().timestamp()
+                    self._offsets.setdefault(robot, []).append(received_unix_s - sent)
             self._cond.notify_all()
 
     def join_data(self, group: tuple[str, ...], experiment: Path, study: tuple[str, str],
@@ -166,6 +171,15 @@ class AgentProcesses:
                 del self._answers[old]  # late answers of past ticks: never applied
             return {r: a for r, a in got.items() if r in wanted}
 
+    def clock_offsets(self) -> dict[str, dict[str, float]]:
+        """Per robot: this host's clock at an answer's arrival minus the answer's Zenoh
+        timestamp (the agent host's clock): offset between the hosts plus one-way latency."""
+        with self._cond:
+            seen = {r: sorted(v) for r, v in self._offsets.items() if v}
+        return {r: {"answers": float(len(v)), "min_s": round(v[0], 6),
+                    "median_s": round(v[len(v) // 2], 6), "max_s": round(v[-1], 6)}
+                for r, v in seen.items()}
+
     def kill(self, robot: str) -> None:
         """SIGKILL the process of ``robot`` (the ``killed_agent`` fault)."""
         proc = self._procs.get(robot)
@@ -229,7 +243,9 @@ def serve(data: Mapping[str, Any], connect: list[str] | None = None) -> int:
     agents = [a for a in exp.study.agents(spec) if a.robot in robots]
     endpoints = BusEndpoints(listen=[], connect=list(connect or data["connect"]), mode="client",
                              user=data.get("user"), password=data.get("password"),
-                             extra_json5=dict(data.get("zenoh", {})),
+                             # answers carry Zenoh timestamps: the runner states the offsets
+                             extra_json5={**data.get("zenoh", {}),
+                                          "timestamping/enabled": "true"},
                              own_keys={f"agent_{r}": bytes.fromhex(k)
                                        for r, k in data.get("keys", {}).items()})
     prefix = str(data["prefix"])

@@ -95,6 +95,9 @@ class RunOutcome:
     safety: dict[str, dict[str, int]] = field(default_factory=dict)
     #: The post-run verifier's findings (hil/verifier.py).
     verifier: dict[str, Any] = field(default_factory=dict)
+    #: Agent processes: robot → how their answers' Zenoh timestamps compared with this
+    #: host's clock (``AgentProcesses.clock_offsets``).
+    agents: dict[str, dict[str, float]] = field(default_factory=dict)
 
 
 class _Tap:
@@ -362,7 +365,8 @@ class Runner:
                       "missed_deadlines": o.missed_deadlines,
                       **({"detail": o.detail} if o.detail else {}),
                       **({"safety": o.safety} if o.safety else {}),
-                      **({"verifier": o.verifier} if o.verifier else {})}
+                      **({"verifier": o.verifier} if o.verifier else {}),
+                      **({"agents": o.agents} if o.agents else {})}
                      for o in outcomes],
             "checks": [c.as_dict() for c in checks],
         }
@@ -473,12 +477,24 @@ class Runner:
             self._io = None
             self._stop_robots(devices, bus, "end of the run")
             self._write_link_stats(outcome.folder, devices, bus, clock)
+            self._agent_clocks(bus, clock, outcome)
             tap.wait_all(self._sent, timeout_s=2.0)  # the last events reach the tap
             for kind, msg, raw in tap.drain():
                 recorder.record(kind, msg, raw)
             recorder.flush()
         outcome.missed_deadlines = clock.missed_deadlines
         outcome.safety = self.safety.counts
+
+    def _agent_clocks(self, bus: RunBus, clock: Clock, outcome: RunOutcome) -> None:
+        """The agent processes' clocks as their answers' Zenoh timestamps showed them: in the
+        summary and, per robot, an ``agent_clock`` event of the recording."""
+        if self._procs is None:
+            return
+        outcome.agents = self._procs.clock_offsets()
+        for robot, seen in outcome.agents.items():
+            self._event(bus, robot, -1, clock.now(), "agent_clock",
+                        f"answers arrived {seen['median_s'] * 1e3:.3g} ms (median) after their "
+                        "Zenoh timestamp: clock offset plus one-way latency", **seen)
 
     def _score(self, spec: RunSpec, folder: Path, outcome: RunOutcome) -> RunOutcome:
         """The verifier's findings and the paper's metrics, from the recorded tables."""
