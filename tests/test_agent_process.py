@@ -79,7 +79,7 @@ def test_a_killed_agent_process_is_detected_through_liveliness(follow_yaml, tmp_
                          float(r["applied_wheel_left_rad_s"]) == 0.0 for r in after)
     # every answer carried its Zenoh timestamp: the offsets observed are in the summary
     clocks = summary["runs"][0]["agents"]
-    assert clocks["L"]["answers"] == 20 and clocks["F"]["answers"] == 5
+    assert clocks["L"]["answers"] == 20 and clocks["F"]["answers"] == 6  # ticks 0-5
     assert clocks["L"]["min_s"] <= clocks["L"]["median_s"] <= clocks["L"]["max_s"]
     # the leader's process went on to the end
     assert max(int(r["tick"]) for r in _rows(folder, "commands")
