@@ -43,8 +43,10 @@ def _fd_watch(peak: list[int], stop: threading.Event) -> None:
         stop.wait(0.02)
 
 
-def point(n: int, device: str, realtime: bool, duration_s: float) -> dict[str, Any]:
-    """One run of N followers in this process: its figures."""
+def point(n: int, device: str, realtime: bool, duration_s: float,
+          procs: int | None = None) -> dict[str, Any]:
+    """One run of N followers in this process (its agents inline, or in ``procs`` agent
+    processes): its figures."""
     from benchmarks.scale_experiment import formation_experiment
     from hil.runner import Runner, RunOptions
 
@@ -54,7 +56,9 @@ def point(n: int, device: str, realtime: bool, duration_s: float) -> dict[str, A
     with tempfile.TemporaryDirectory(prefix="hil-scale-") as tmp:
         exp = formation_experiment(Path(tmp), n, device=device, duration_s=duration_s)
         runner = Runner(exp, RunOptions(out=Path(tmp) / "out", progress=False,
-                                        realtime=realtime))
+                                        realtime=realtime,
+                                        agents="process" if procs else "inline",
+                                        agent_processes=procs))
         ticks: list[float] = []
         runner.on_tick = lambda spec, k: ticks.append(time.perf_counter())
         t0 = time.perf_counter()
@@ -65,7 +69,8 @@ def point(n: int, device: str, realtime: bool, duration_s: float) -> dict[str, A
     run = summary["runs"][0]
     loop_s = ticks[-1] - ticks[0] if len(ticks) > 1 else float("nan")
     gaps = np.diff(ticks) * 1e3 if len(ticks) > 2 else np.array([float("nan")])
-    return {"n": n, "device": device, "realtime": realtime, "status": run["status"],
+    return {"n": n, "device": device, "realtime": realtime, "agent_processes": procs or 0,
+            "status": run["status"],
             "detail": run.get("detail", ""), "missed": run["missed_deadlines"],
             "ticks": len(ticks), "fds_peak": peak[0],
             "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -75,10 +80,11 @@ def point(n: int, device: str, realtime: bool, duration_s: float) -> dict[str, A
             "tick_max_ms": float(np.max(gaps))}
 
 
-def _spawn(n: int, device: str, realtime: bool, duration_s: float, timeout_s: float
-           ) -> dict[str, Any]:
+def _spawn(n: int, device: str, realtime: bool, duration_s: float, timeout_s: float,
+           procs: int | None = None) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "benchmarks.bench_scale", "--point", str(n), "--device",
-           device, "--duration", str(duration_s)] + (["--rt"] if realtime else [])
+           device, "--duration", str(duration_s)] + (["--rt"] if realtime else []) + \
+        (["--procs", str(procs)] if procs else [])
     try:
         out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s,
                              check=False)
@@ -116,20 +122,29 @@ def main() -> None:
     ap.add_argument("--realtime", default="100,200,300")
     ap.add_argument("--lockstep", default="10,100,500")
     ap.add_argument("--duration", type=float, default=10.0)
+    ap.add_argument("--procs", type=int,
+                    help="also run the realtime series with the agents in this many agent "
+                         "processes (default 2; 0: not)")
     ap.add_argument("--timeout", type=float, default=240.0, help="per point [s]")
     ap.add_argument("--point", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--device", default=SIM, help=argparse.SUPPRESS)
     ap.add_argument("--rt", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.point is not None:
-        print(json.dumps(point(args.point, args.device, args.rt, args.duration)))
+        print(json.dumps(point(args.point, args.device, args.rt, args.duration,
+                               args.procs or None)))
         return
-    series = [("fakes", FAKE, True, n) for n in _ints(args.fakes)]
-    series += [("realtime", SIM, True, n) for n in _ints(args.realtime)]
-    series += [("lockstep", SIM, False, n) for n in _ints(args.lockstep)]
+    series: list[tuple[str, str, bool, int, int | None]] = [
+        ("fakes", FAKE, True, n, None) for n in _ints(args.fakes)]
+    procs = 2 if args.procs is None else args.procs
+    for n in _ints(args.realtime):  # inline and agent processes interleaved, point by point
+        series.append(("realtime", SIM, True, n, None))
+        if procs:
+            series.append((f"realtime_{procs}proc", SIM, True, n, procs))
+    series += [("lockstep", SIM, False, n, None) for n in _ints(args.lockstep)]
     results = []
-    for name, device, rt, n in series:
-        res = {"series": name, **_spawn(n, device, rt, args.duration, args.timeout)}
+    for name, device, rt, n, procs in series:
+        res = {"series": name, **_spawn(n, device, rt, args.duration, args.timeout, procs)}
         print(f"  {name} N={n}: {res.get('status')} missed={res.get('missed')} "
               f"fds={res.get('fds_peak')} rss={res.get('rss_mb', 0):.0f} MB "
               f"loop_rtf={res.get('loop_rtf', 0):.3g}", flush=True)
@@ -138,12 +153,16 @@ def main() -> None:
               "tick_max_ms", "loop_rtf", "run_rtf", "wall_s"]
     rows = [[r.get(h, "") for h in header] for r in results]
     fakes = [r for r in results if r["series"] == "fakes" and r.get("status") == "completed"]
-    held = [r["n"] for r in results if r["series"] == "realtime"
-            and r.get("status") == "completed" and r.get("missed") == 0]
+    held = {name: max([r["n"] for r in results if r["series"] == name
+                       and r.get("status") == "completed" and r.get("missed") == 0],
+                      default=None)
+            for name in dict.fromkeys(r["series"] for r in results if
+                                      r["series"].startswith("realtime"))}
     emit("bench_scale", header, rows,
          {"duration_s": args.duration, "period_s": 0.1, "neighbours": 6,
           "fit_fds": _fit(fakes, "fds_peak"), "fit_rss_mb": _fit(fakes, "rss_mb"),
-          "max_n_realtime_no_miss": max(held) if held else None, "points": results})
+          "max_n_realtime_no_miss": held, "load_avg_1min": os.getloadavg()[0],
+          "points": results})
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ runner sees that through liveliness (``safety.on_agent_lost``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -33,6 +34,7 @@ from typing import IO, Any
 
 import zenoh
 
+from hil import control_file
 from hil.agent_host import AgentHost, Answer
 from hil.bus import AgentPort, AgentSession, BusEndpoints, RunBus, decode, encode
 from hil.errors import HilError
@@ -100,15 +102,27 @@ class AgentProcesses:
             data["keys"] = {r: auth.signing_key(f"agent_{r}").hex() for r in group}
         return data
 
-    def start(self, experiment: Path, study: tuple[str, str], label: str, seed: int) -> None:
-        """One ``hil agent`` process per group; its join file 0600 in a private 0700 dir
-        (removed at close), its output in ``agent_<robots>.log`` of the run's folder."""
-        self._join_dir = tempfile.mkdtemp(prefix="hil-agents-")
+    def start(self, experiment: Path, study: tuple[str, str], label: str, seed: int,
+              spawn: bool = True, run_id: str = "") -> list[Path]:
+        """One ``hil agent`` process per group (``spawn``; else the join files are left for
+        agents started by hand: ``hil agent --run RUN_ID --robot NAME``, or ``--join FILE``
+        on another host). Join files are 0600 in a 0700 dir, removed at close; a spawned
+        process's output goes to ``agent_<robots>.log`` of the run's folder."""
+        if spawn:
+            self._join_dir = tempfile.mkdtemp(prefix="hil-agents-")
+        else:  # where ``hil agent --run`` looks
+            where = control_file.runs_dir() / run_id / label
+            where.mkdir(parents=True, mode=0o700)
+            self._join_dir = str(where)
+        paths = []
         for group in self.groups:
             path = Path(self._join_dir) / f"{'_'.join(group)}.json"
             fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
             with os.fdopen(fd, "w", encoding="utf-8") as fh:
                 json.dump(self.join_data(group, experiment, study, label, seed), fh)
+            paths.append(path)
+            if not spawn:
+                continue
             log_path = self.folder / f"agent_{'_'.join(group)}.log"
             log = open(log_path, "wb")  # noqa: SIM115 - the process writes it until close
             self._logs.append(log)
@@ -119,6 +133,7 @@ class AgentProcesses:
             for robot in group:
                 self._procs[robot] = proc
                 self._log_of[robot] = log_path
+        return paths
 
     def joined(self) -> bool:
         with self._cond:
@@ -205,13 +220,23 @@ class AgentProcesses:
             for f in Path(self._join_dir).glob("*.json"):
                 f.unlink(missing_ok=True)
             os.rmdir(self._join_dir)
+            if Path(self._join_dir).parent.parent == control_file.runs_dir():
+                with contextlib.suppress(OSError):  # the run's dir, once its last run is done
+                    Path(self._join_dir).parent.rmdir()
             self._join_dir = None
 
 
-def groups_of(robots: Iterable[str], per_process: int = 1) -> list[tuple[str, ...]]:
-    """The robots with agents, ``per_process`` to a process, in order."""
-    names = list(robots)
-    return [tuple(names[i:i + per_process]) for i in range(0, len(names), per_process)]
+def groups_of(robots: list[str], processes: int | None = None) -> list[tuple[str, ...]]:
+    """The robots with agents split over ``processes`` processes (None: one each), in order
+    and as even as can be."""
+    n = len(robots) if processes is None else max(1, min(processes, len(robots)))
+    size, extra = divmod(len(robots), n)
+    out, i = [], 0
+    for g in range(n):
+        j = i + size + (1 if g < extra else 0)
+        out.append(tuple(robots[i:j]))
+        i = j
+    return [g for g in out if g]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -226,6 +251,29 @@ def read_join(path: Path) -> dict[str, Any]:
     except KeyError as exc:
         raise HilError(f"{path}: not a hil join file (no {exc})") from None
     return data
+
+
+def follow(run_id: str, robot: str, connect: list[str] | None = None) -> int:
+    """``hil agent --run RUN --robot NAME``: serve ``robot`` in each run of ``run_id`` (one
+    per case and controller) as the runner opens them, until the run is over."""
+    served: set[Path] = set()
+    idle_until = time.monotonic() + IDLE_S
+    while time.monotonic() < idle_until:
+        files = [f for f in control_file.runs_dir().glob(f"{run_id}*/*/{robot}.json")
+                 if f not in served]
+        if files:
+            path = min(files, key=lambda f: f.stat().st_mtime)
+            served.add(path)
+            code = serve(read_join(path), connect)
+            if code != 0:
+                return code
+            idle_until = time.monotonic() + IDLE_S
+        elif served and not control_file.find(run_id):
+            return 0  # the run is over
+        time.sleep(0.1)
+    raise HilError(f"agent: no run {run_id} is waiting for robot {robot} (see the runner's "
+                   "output for the run id)" if not served else
+                   f"agent: run {run_id} opened no further run for {robot} in {IDLE_S:.0f} s")
 
 
 def serve(data: Mapping[str, Any], connect: list[str] | None = None) -> int:

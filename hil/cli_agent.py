@@ -6,7 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from hil.agent_proc import read_join, serve
+from hil.agent_proc import follow, read_join, serve
+from hil.errors import HilError
 
 
 def register(sub: Any) -> None:
@@ -17,8 +18,13 @@ def register(sub: Any) -> None:
                     "its robots' controllers tick by tick; the runner keeps the devices and the "
                     "safety layer. On another host give --connect with the address this host "
                     "reaches the runner's router at.")
-    agent.add_argument("--join", type=Path, required=True, metavar="FILE",
+    which = agent.add_mutually_exclusive_group(required=True)
+    which.add_argument("--join", type=Path, metavar="FILE",
                        help="the join file: the run, its bus, this process's login and robots")
+    which.add_argument("--run", metavar="RUN_ID",
+                       help="a run of `hil run --agents external` on this host: serve --robot in "
+                            "each of its runs (cases × controllers) as they open")
+    agent.add_argument("--robot", metavar="NAME", help="the robot to serve (with --run)")
     agent.add_argument("--connect", action="append", metavar="ENDPOINT",
                        help="the runner's Zenoh endpoint as seen from here, e.g. "
                             "tcp/lab-pc.local:7447 (default: the join file's)")
@@ -26,4 +32,8 @@ def register(sub: Any) -> None:
 
 
 def _agent(args: argparse.Namespace) -> int:
+    if args.run is not None:
+        if not args.robot:
+            raise HilError("hil agent --run needs --robot NAME")
+        return follow(args.run, args.robot, connect=args.connect)
     return serve(read_join(args.join), connect=args.connect)

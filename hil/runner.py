@@ -42,6 +42,7 @@ from hil.bus import (
     decode,
     zenoh_config,
 )
+from hil.bus_watch import BusWatch
 from hil.clock import Clock, SimClock, WallClock
 from hil.device_io import DeviceIO
 from hil.errors import ConfigError, HilError
@@ -74,9 +75,18 @@ class RunOptions:
     lockstep_timeout_s: float = 10.0
     #: Serve the run live on the Foxglove WebSocket protocol at ``HOST:PORT`` (None: not).
     live: str | None = None
-    #: Where the agents run: ``inline`` (in this process, one bus session) or ``process``
-    #: (one ``hil agent`` process per robot, over the bus: hil/agent_proc.py).
+    #: Where the agents run: ``inline`` (in this process, one bus session), ``process`` (one
+    #: ``hil agent`` process per robot, over the bus: hil/agent_proc.py) or ``external``
+    #: (the same, started by hand: ``hil agent --run RUN_ID --robot NAME``, on any host).
     agents: str = "inline"
+    #: How long agent processes may take to join [s] (None: 30 s spawned, 300 s external).
+    join_timeout_s: float | None = None
+    #: With ``agents="process"``: how many processes share the robots (None: one per robot).
+    agent_processes: int | None = None
+    #: What of the router's refusals become events (hil/bus_watch.py): ``logins`` (sessions
+    #: turned away: no cost per sample), ``acl`` (also puts the ACL drops: zenoh then traces
+    #: every message it checks, a cost per sample), or ``off``.
+    bus_watch: str = "logins"
 
 
 @dataclass
@@ -251,9 +261,12 @@ class Runner:
         self._io: DeviceIO | None = None  # the loop's device I/O threads
         self._host: AgentHost | None = None  # inline agents
         self._procs: AgentProcesses | None = None  # agent processes (--agents process)
-        if options.agents not in ("inline", "process"):
-            raise HilError(f"--agents {options.agents}: inline or process")
-        if options.agents == "process":
+        if options.bus_watch not in ("off", "logins", "acl"):
+            raise HilError(f"--bus-watch {options.bus_watch}: off, logins or acl")
+        self._watch: BusWatch | None = None
+        if options.agents not in ("inline", "process", "external"):
+            raise HilError(f"--agents {options.agents}: inline, process or external")
+        if options.agents != "inline":
             for f in exp.faults:
                 if f.kind == "killed_agent" and f.duration_s is not None:
                     raise HilError(f"{exp.path}: faults: a killed_agent fault with duration_s "
@@ -421,9 +434,16 @@ class Runner:
         """The run's bus (stop requests heard, its control file written), the recorder's tap
         and the agents (inline ports, or ``hil agent`` processes), joined."""
         prefix = f"hil/{self.run_id}/{spec.label}"
-        process = self.opts.agents == "process"
-        groups = groups_of(a.robot for a in agents) if process else []
+        process = self.opts.agents != "inline"
+        groups = groups_of([a.robot for a in agents], self.opts.agent_processes) \
+            if process else []
+        self._watch = None
+        if self.opts.bus_watch != "off":  # opened first: it outlives the router it reads
+            self._watch = BusWatch(acl=self.opts.bus_watch == "acl")
+            stack.callback(self._watch.close)
         bus = stack.enter_context(RunBus(prefix, self.opts.endpoints, agent_groups=groups))
+        if self._watch is not None:
+            self._watch.attach(bus)
         bus.on_stop(lambda msg: self.interrupt.set(str(msg.get("by", "hil stop")),
                                                    msg.get("t_unix_s")))
         for path in control_file.write(self.opts.out, self.run_id, prefix,
@@ -439,9 +459,16 @@ class Runner:
             self._procs = AgentProcesses(bus, groups, self.opts.out / spec.label)
             stack.callback(self._procs.close)
             study = type(self.exp.study)
-            self._procs.start(self.exp.path, (self.exp.study.name,
-                                              f"{study.__module__}:{study.__qualname__}"),
-                              spec.label, self.seed)
+            spawn = self.opts.agents == "process"
+            joins = self._procs.start(self.exp.path, (self.exp.study.name,
+                                                      f"{study.__module__}:{study.__qualname__}"),
+                                      spec.label, self.seed, spawn=spawn, run_id=self.run_id)
+            if not spawn:
+                robots = " ".join(a.robot for a in agents)
+                print(f"hil: {spec.label} waits for its agents: for R in {robots}; do hil agent "
+                      f"--run {self.run_id} --robot $R & done  (another host: hil agent --join "
+                      f"<a copy of {joins[0].parent}/R.json> --connect tcp/<this host>:<port>)",
+                      file=sys.stderr, flush=True)
         else:
             ports = self._open_ports(stack, agents, peer, prefix)
             self._host = AgentHost(agents, ports, self.faults)
@@ -476,6 +503,7 @@ class Runner:
             self._io.close()
             self._io = None
             self._stop_robots(devices, bus, "end of the run")
+            self._bus_rejections(self._tick, clock.now(), {}, tap, bus)
             self._write_link_stats(outcome.folder, devices, bus, clock)
             self._agent_clocks(bus, clock, outcome)
             tap.wait_all(self._sent, timeout_s=2.0)  # the last events reach the tap
@@ -557,8 +585,11 @@ class Runner:
               ports: Mapping[str, AgentPort]) -> None:
         """Send hello samples until every subscriber has seen one: no first sample is lost."""
         procs = self._procs
-        # an agent process starts Python and loads the experiment first
-        wait_s = self.opts.lockstep_timeout_s + (20.0 if procs is not None else 0.0)
+        # an agent process starts Python and loads the experiment first; by hand, longer
+        wait_s = self.opts.lockstep_timeout_s
+        if procs is not None:
+            wait_s = self.opts.join_timeout_s or (30.0 if self.opts.agents == "process"
+                                                  else 300.0)
         deadline = time.monotonic() + wait_s
         robots = sorted({s for a in agents for s in a.state_inputs} | set(self.exp.robots))
         # every agent may publish aux: the tap must hear each of those sessions too
@@ -828,6 +859,8 @@ class Runner:
             self._event(bus, "", k, t, "bus_rejected_by_recorder", detail)
         for detail in self._procs.drain_rejections() if self._procs is not None else ():
             self._event(bus, "", k, t, "bus_unknown_publisher", detail)
+        for kind, detail in self._watch.drain() if self._watch is not None else ():
+            self._event(bus, "", k, t, kind, detail)  # what the router itself refused
 
     def _device_events(self, k: int, t: float, devices: Mapping[str, Device], bus: RunBus,
                        seq: int) -> int:

@@ -6,6 +6,9 @@ from __future__ import annotations
 import csv
 import os
 import signal
+import subprocess
+import sys
+import threading
 import time
 from pathlib import Path
 
@@ -150,3 +153,31 @@ def test_an_agent_process_login_puts_only_its_own_robots_keys(tmp_path):
         assert not auth.valid("agent_L", "hil/ap/aux/L", payload,
                               ep.sign("hil/ap/aux/L", payload))
         assert decode(payload)["robot"] == "L"
+
+
+def test_agents_started_by_hand_follow_every_run_of_an_external_run(follow_yaml, tmp_path):
+    """``--agents external``: the runner waits; ``hil agent --run RUN --robot NAME`` (as a lab
+    starts them, here as subprocesses) serves each of the run's runs in turn and exits when
+    the run is over; the result is the inline one."""
+    path = follow_yaml()
+    path.write_text(path.read_text().replace("follow: {gain: 20}",
+                                             "follow: {gain: 20, controllers: [P, Q]}"))
+    inline = Runner(load_experiment(path), RunOptions(out=tmp_path / "i", progress=False)).run()
+    runner = Runner(load_experiment(path), RunOptions(out=tmp_path / "e", progress=False,
+                                                      agents="external"))
+    done: dict[str, dict] = {}
+    worker = threading.Thread(target=lambda: done.setdefault("summary", runner.run()))
+    worker.start()
+    agents = [subprocess.Popen([sys.executable, "-m", "hil.cli", "agent", "--run",
+                                runner.run_id, "--robot", robot], cwd=ROOT,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+              for robot in ("L", "F")]
+    worker.join(timeout=120)
+    outputs = [p.communicate(timeout=60)[0].decode() for p in agents]
+    assert [p.returncode for p in agents] == [0, 0], outputs
+    summary = done["summary"]
+    assert [r["status"] for r in summary["runs"]] == ["completed", "completed"]
+    assert [r["metrics"] for r in summary["runs"]] == [r["metrics"] for r in inline["runs"]]
+    for label in ("C1-P", "C1-Q"):
+        assert _rows(tmp_path / "e" / label, "commands") == \
+            _rows(tmp_path / "i" / label, "commands")

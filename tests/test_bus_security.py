@@ -75,6 +75,11 @@ def test_injection_of_the_issue_reaches_nothing(follow_yaml, tmp_path):
     assert (a / "states.csv").read_bytes() == (b / "states.csv").read_bytes()
     assert max(int(r["tick"]) for r in _rows(b / "states.csv")) == 20
     assert clean["runs"][0]["metrics"] == attacked["runs"][0]["metrics"]
+    # the attempt is an event (the router turned the sessions away: hil/bus_watch.py)
+    refused = [e for e in _rows(b / "events.csv") if e["kind"] == "bus_auth_refused"]
+    assert refused and all(int(e["tick"]) >= 3 for e in refused)
+    assert "127.0.0.1" in refused[0]["detail"]
+    assert not [e for e in _rows(a / "events.csv") if e["kind"].startswith("bus_")]
 
 
 @pytest.fixture
