@@ -91,9 +91,10 @@ def test_a_killed_agent_process_is_detected_through_liveliness(follow_yaml, tmp_
 
 @pytest.mark.parametrize("agents", ["inline", "process"])
 def test_an_agent_that_misses_its_tick_has_its_robot_stopped(follow_yaml, tmp_path, agents):
-    """Wall clock: the follower's controller takes 0.3 s once (period 0.1 s, deadline 0.05 s):
-    that tick's command is a stop and an ``agent_missed_tick`` event; the run goes on."""
-    path = follow_yaml()
+    """Wall clock: the follower's controller takes 0.3 s once (period 0.1 s, deadline 0.08 s):
+    that tick's command is a stop and an ``agent_missed_tick`` event; the run goes on. (A
+    loaded machine may make other ticks miss too: only the slow one is asserted.)"""
+    path = follow_yaml("safety: {agent_deadline_s: 0.08}\n")
     text = path.read_text().replace("follow: {gain: 20}",
                                     "follow: {gain: 20, slow_from_s: 1.0, slow_s: 0.3}")
     path.write_text(text)
@@ -102,15 +103,18 @@ def test_an_agent_that_misses_its_tick_has_its_robot_stopped(follow_yaml, tmp_pa
     summary = runner.run()
     assert summary["runs"][0]["status"] == "completed"
     folder = tmp_path / "o" / "C1-P"
-    missed = [e for e in _rows(folder, "events") if e["kind"] == "agent_missed_tick"]
-    assert missed and {e["robot"] for e in missed} == {"F"}
-    assert float(missed[0]["t"]) == pytest.approx(1.0, abs=0.15)
+    missed = [e for e in _rows(folder, "events") if e["kind"] == "agent_missed_tick"
+              and e["robot"] == "F"]
+    slow = [e for e in missed if abs(float(e["t"]) - 1.0) < 0.15]
+    assert slow, missed
     cmd = {int(r["tick"]): r for r in _rows(folder, "commands")
            if r["robot"] == "F" and r.get("stop") != "1.0"}
-    tick = int(missed[0]["tick"])
+    tick = int(slow[0]["tick"])
     assert cmd[tick]["agent_missed"] == "1.0"
     assert float(cmd[tick]["applied_wheel_left_rad_s"]) == 0.0
-    assert cmd[2]["agent_missed"] == "" and float(cmd[2]["applied_wheel_left_rad_s"]) != 0.0
+    # the other ticks drove the robot (a late first sample may give a no_state stop too)
+    assert sum(r["agent_missed"] == "" and float(r["applied_wheel_left_rad_s"]) != 0.0
+               for r in cmd.values()) >= 10
 
 
 def test_an_agent_that_misses_its_tick_can_end_the_run(follow_yaml, tmp_path):

@@ -4,9 +4,12 @@ login putting a key the ACL denies, a clean run (nothing), and a flood (bounded)
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -15,6 +18,8 @@ from hil.bus import BusEndpoints, RunBus, free_port, zenoh_config
 from hil.bus_watch import ACL_DENIED, AUTH_REFUSED, BusWatch, Refusal, _Parser
 from hil.experiment import load_experiment
 from hil.runner import Runner, RunOptions
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @contextmanager
@@ -65,7 +70,17 @@ def test_no_credentials_is_refused_and_joining_is_not():
 
 
 def test_an_agent_putting_a_state_or_a_command_is_acl_denied():
+    """In a fresh process: zenoh's log filter is set once per process, and the runs of other
+    tests have set it to logins only (``--bus-watch logins``, the default)."""
+    out = subprocess.run([sys.executable, "-c", "from tests.test_bus_watch import _acl_scenario;"
+                          " _acl_scenario(); print('ok')"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, check=False)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
+
+
+def _acl_scenario() -> None:
     with _watched() as (bus, watch):
+        assert watch.acl
         _agent_puts(bus, watch)
 
 
