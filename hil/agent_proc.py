@@ -22,6 +22,7 @@ import json
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -91,6 +92,7 @@ class AgentProcesses:
         auth = self.bus.auth
         peer = self.bus.peer_endpoints()
         data: dict[str, Any] = {"experiment": str(experiment.resolve()), "study": list(study),
+                                "runner_pid": os.getpid(), "runner_host": socket.gethostname(),
                                 "label": label, "seed": seed, "prefix": self.bus.prefix,
                                 "connect": peer.connect, "zenoh": peer.extra_json5,
                                 "robots": list(group), "user": None, "password": None,
@@ -309,7 +311,9 @@ def serve(data: Mapping[str, Any], connect: list[str] | None = None) -> int:
             host = AgentHost(agents, ports, FaultPlan(list(exp.faults)))
             answer = _Answerer(shared, ports, prefix)
             first = _join(ticks, ports, answer)
-            return _serve_ticks(first, ticks, host, answer)
+            local = data.get("runner_host") == socket.gethostname()
+            return _serve_ticks(first, ticks, host, answer,
+                                int(data.get("runner_pid", 0)) if local else 0)
         finally:
             sub.undeclare()
             for port in ports.values():
@@ -354,16 +358,25 @@ def _join(ticks: queue.Queue[dict[str, Any]], ports: Mapping[str, AgentPort],
 
 
 def _serve_ticks(msg: dict[str, Any], ticks: queue.Queue[dict[str, Any]], host: AgentHost,
-                 answer: _Answerer) -> int:
+                 answer: _Answerer, runner_pid: int) -> int:
+    """Step the agents on each tick until the runner's end; 1 when the runner is gone (its
+    process died — ``runner_pid`` on this host, 0 when it runs elsewhere — or no tick came for
+    ``IDLE_S``)."""
     while not msg.get("end"):
         if not msg.get("hello"):
             k = int(msg["tick"])
             for ans in host.step(k, float(msg["t_s"]), float(msg["wait_s"]),
                                  bool(msg["lockstep"]), msg.get("dead", ())):
                 answer.put(ans.robot, {**ans.message(), "t_s": float(msg["t_s"])})
-        try:
-            msg = ticks.get(timeout=IDLE_S)
-        except queue.Empty:
-            print("hil agent: no tick for 30 s: the runner is gone", file=sys.stderr)
-            return 1
+        idle_until = time.monotonic() + IDLE_S
+        while True:
+            try:
+                msg = ticks.get(timeout=1.0)
+                break
+            except queue.Empty:
+                gone = bool(runner_pid) and not control_file.alive({"pid": runner_pid})
+                if gone or time.monotonic() > idle_until:
+                    print("hil agent: the runner is gone" + ("" if gone else
+                          f" (no tick for {IDLE_S:.0f} s)"), file=sys.stderr)
+                    return 1
     return 0

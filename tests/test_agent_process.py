@@ -185,3 +185,51 @@ def test_agents_started_by_hand_follow_every_run_of_an_external_run(follow_yaml,
     for label in ("C1-P", "C1-Q"):
         assert _rows(tmp_path / "e" / label, "commands") == \
             _rows(tmp_path / "i" / label, "commands")
+
+
+_KILLED_RUNNER = """
+import sys, time
+from pathlib import Path
+sys.path.insert(0, {root!r})
+import tests.conftest  # the fixture study
+from hil.experiment import load_experiment
+from hil.runner import Runner, RunOptions
+runner = Runner(load_experiment({path!r}), RunOptions(out=Path({out!r}), progress=False,
+                                                       realtime=True, agents="process"))
+def tick(spec, k):
+    if k == 3:
+        print(" ".join(str(p.pid) for p in set(runner._procs._procs.values())), flush=True)
+runner.on_tick = tick
+runner.run()
+"""
+
+
+def test_agent_processes_end_when_their_runner_is_killed(follow_yaml, tmp_path):
+    """SIGKILL of the runner: its agent processes (in sessions of their own) see its pid go
+    and exit within about a second, rather than wait for ticks that never come."""
+    path = follow_yaml()
+    path.write_text(path.read_text().replace("duration_s: 2.0", "duration_s: 60.0"))
+    script = _KILLED_RUNNER.format(root=str(ROOT), path=str(path), out=str(tmp_path / "o"))
+    runner = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE,
+                              text=True)
+    assert runner.stdout is not None
+    pids = [int(p) for p in runner.stdout.readline().split()]
+    assert len(pids) == 2
+    runner.kill()
+    runner.wait()
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.05)
+    assert not any(_alive(p) for p in pids)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        return False
+    try:  # a zombie is gone (its new parent reaps it)
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(") ", 1)[1][0] != "Z"
+    except OSError:
+        return False
