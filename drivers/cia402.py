@@ -9,7 +9,10 @@ States, controlword commands, modes and homing methods are canopen's own (``Stat
 
 from __future__ import annotations
 
+import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from canopen import objectdictionary as od
 from canopen.profiles.p402 import Homing, OperationMode, State402
@@ -177,6 +180,41 @@ def state_of(statusword: int) -> str:
         if statusword & mask == bits:
             return name
     return "UNKNOWN"
+
+
+# PDO payloads ---------------------------------------------------------------------------------
+class PdoLayout:
+    """The data bytes of one PDO map as one ``struct`` (CiA 301 7.2.2: the mapped objects in
+    mapping order, each little-endian, from bit 0 up). What canopen's ``PdoMap`` computes
+    variable by variable, in one pack / unpack: the per-SYNC path of master and drive.
+    """
+
+    def __init__(self, entries: tuple[tuple[int, int], ...], fmt: str) -> None:
+        self.entries = entries            #: (index, subindex) of each mapped object, in order
+        self.indexes = tuple(index for index, _ in entries)
+        self._struct = struct.Struct(fmt)
+
+    @classmethod
+    def of(cls, pdo_map: Any) -> PdoLayout | None:
+        """The layout of a canopen ``PdoMap``, or None when an entry is not a whole-byte number
+        at a byte boundary (a bit-mapped entry: leave it to canopen's ``PdoVariable``)."""
+        fmt, bit = "<", 0
+        entries = []
+        for var in pdo_map:
+            st = var.od.STRUCT_TYPES.get(var.od.data_type)
+            if st is None or var.offset != bit or var.length != 8 * st.size:
+                return None
+            fmt += st.format.lstrip("<>=!@")
+            entries.append((int(var.index), int(var.subindex)))
+            bit += var.length
+        return cls(tuple(entries), fmt)
+
+    def pack(self, values: Sequence[int]) -> bytes:
+        return self._struct.pack(*values)
+
+    def unpack(self, data: bytes | bytearray) -> dict[int, int]:
+        """{object index: value}; :raises struct.error: a frame shorter than the map."""
+        return dict(zip(self.indexes, self._struct.unpack_from(data), strict=True))
 
 
 # object dictionary --------------------------------------------------------------------------------

@@ -176,12 +176,13 @@ class ScaraArm(Device):
             raise SafetyStop(self.name, self._tripped)
         self._check()
         out: dict[str, float] = {}
+        status = [self.card.status(axis) for axis in range(len(self.joints))]
         for axis, j in enumerate(self.joints):
-            st = self.card.status(axis)
+            st = status[axis]
             out[f"q{j}_rad"] = self.card.counts_to_rad(axis, st.position_counts)
             out[f"dq{j}_rad_s"] = self.card.counts_to_rad(axis, st.velocity_counts_s)
         for axis, j in enumerate(self.joints):
-            st = self.card.status(axis)
+            st = status[axis]
             out[f"q{j}_counts"] = float(st.position_counts)
             out[f"limit{j}_neg"] = float(st.limit_negative)
             out[f"limit{j}_pos"] = float(st.limit_positive)

@@ -351,7 +351,13 @@ class _Axis:
                                    c.DIGITAL_INPUTS: 0}
         self.rx = [0, 0]             # TPDO1 / TPDO2 receptions
         self.rx_wall = 0.0           # monotonic time of the last TPDO
+        #: the cyclic PDOs' payloads as structs (None: a map canopen must pack bit by bit)
+        self.rpdo_layout: c.PdoLayout | None = None
+        self.tpdo_layouts: list[c.PdoLayout | None] = [None, None]
+        #: ``status()`` as of these (TPDO counts, EMCY): rebuilt only when feedback changes
+        self.status_cache: tuple[tuple[int, int, Any], AxisStatus] | None = None
         self.bootup = threading.Event()
+        self.heard = threading.Event()   # a first heartbeat
         self.last_heartbeat: float | None = None   # host monotonic time (bus timestamps vary)
         self.last_emcy: canopen.emcy.EmcyError | None = None
 
@@ -370,15 +376,17 @@ class Cia402Card(MotionCard):
     TIMEOUT_BOOT = 2.0
     TIMEOUT_QUICK_STOP = 0.2            # wait for a quick stop to show in the statusword
     SDO_TIMEOUT = 1.0                   # per SDO response (canopen's default 0.3 s)
-    POLL_S = 0.001                      # pause between polls (paces SYNC in exchange mode)
+    POLL_S = 0.001                      # pause after a poll that saw no change
 
     def __init__(self, name: str, opts: Cia402Options, *, bus_kwargs: dict[str, Any],
                  clock: Any = None, lockstep: bool = True,
-                 on_close: Callable[[], None] | None = None) -> None:
+                 on_close: Callable[[], None] | None = None,
+                 bus_factory: Callable[..., can.BusABC] = can.Bus) -> None:
         self.name = name
         self.opts = opts
         self.node_ids = list(opts.nodes)
         self.bus_kwargs = bus_kwargs
+        self.bus_factory = bus_factory   # can.Bus, or the fake's own virtual bus
         self.clock = clock
         self.timer_sync = opts.sync == "timer" or (opts.sync == "" and not lockstep)
         self.on_close = on_close
@@ -389,6 +397,7 @@ class Cia402Card(MotionCard):
         self.tap: TapBus | None = None
         self.axes: list[_Axis] = []
         self._cond = threading.Condition()
+        self._awaited: list[list[int]] | None = None   # TPDO counts an exchange waits past
         self._alarms: list[str] = []
         self._warnings: list[str] = []
         self._bus_problem = ""
@@ -418,7 +427,7 @@ class Cia402Card(MotionCard):
         :raises DeviceOpenError: the bus or an EDS/DCF cannot be opened.
         """
         try:
-            inner = can.Bus(**self.bus_kwargs)
+            inner = self.bus_factory(**self.bus_kwargs)
         except Exception as exc:
             raise DeviceOpenError(self.name, f"cannot open CAN bus {self.bus_kwargs}: {exc}") \
                 from None
@@ -644,6 +653,8 @@ class Cia402Card(MotionCard):
                 pdo.save()
         except Exception as exc:
             raise DeviceOpenError(self.name, f"node {ax.nid}: PDO mapping failed: {exc}") from None
+        ax.rpdo_layout = c.PdoLayout.of(ax.node.rpdo[1])
+        ax.tpdo_layouts = [c.PdoLayout.of(ax.node.tpdo[1]), c.PdoLayout.of(ax.node.tpdo[2])]
         for n, pdo in enumerate((ax.node.tpdo[1], ax.node.tpdo[2])):
             pdo.add_callback(lambda m, ax=ax, n=n: self._on_tpdo(ax, n, m))
         self._set_mode(ax, c.CST, error=DeviceOpenError)
@@ -744,6 +755,7 @@ class Cia402Card(MotionCard):
     def _heartbeat_callback(ax: _Axis) -> Callable[[int], None]:
         def on_heartbeat(state: int) -> None:
             ax.last_heartbeat = time.monotonic()
+            ax.heard.set()
             if state == 0:  # the boot-up message
                 ax.bootup.set()
         return on_heartbeat
@@ -754,14 +766,22 @@ class Cia402Card(MotionCard):
         return on_emcy
 
     def _on_tpdo(self, ax: _Axis, n: int, pdo_map: Any) -> None:
-        values = {int(v.index): int(v.raw) for v in pdo_map}
+        layout = ax.tpdo_layouts[n]
+        values = layout.unpack(pdo_map.data) if layout is not None \
+            else {int(v.index): int(v.raw) for v in pdo_map}
         with self._cond:
             ax.fb.update(values)
             ax.rx[n] += 1
             ax.rx_wall = time.monotonic()
             if n == 0 and ax is self.axes[0] and self.timer_sync:
                 self._sync_stamps.append(float(pdo_map.timestamp or time.time()))
-            self._cond.notify_all()
+            if self._awaited is not None and self._tpdos_in(self._awaited):
+                self._cond.notify_all()   # the cycle's last TPDO: wake the waiter once
+
+    def _tpdos_in(self, before: list[list[int]]) -> bool:
+        """Every axis has answered with both TPDOs since the counts ``before`` (under _cond)."""
+        return all(ax.rx[0] > b[0] and ax.rx[1] > b[1]
+                   for ax, b in zip(self.axes, before, strict=True))
 
     def _on_emcy(self, ax: _Axis, err: canopen.emcy.EmcyError) -> None:
         kind = c.classify_emcy(err.code, err.register, warn_codes=self.opts.emcy_warn)
@@ -830,17 +850,24 @@ class Cia402Card(MotionCard):
             log.warning("%s: CAN log: %s", self.name, exc)
 
     # the cycle ----------------------------------------------------------------------------------
-    def _send_rpdos(self) -> None:
+    def _send_rpdos(self, net: canopen.Network) -> None:
+        frames = []
         for ax in self.axes:
             rpdo = ax.node.rpdo[1]
-            rpdo["0x6040"].raw = ax.controlword
-            rpdo["0x6071"].raw = ax.torque_raw
             demand = ax.fb[c.POSITION_ACTUAL_VALUE] if ax.demand_counts is None \
                 else ax.demand_counts
-            rpdo["0x607A"].raw = max(-2**31, min(2**31 - 1, demand))
+            values = {c.CONTROLWORD: ax.controlword, c.TARGET_TORQUE: ax.torque_raw,
+                      c.TARGET_POSITION: max(-2**31, min(2**31 - 1, demand))}
             ax.demand_counts = None
-        for ax in self.axes:
-            ax.node.rpdo[1].transmit()
+            if ax.rpdo_layout is not None:
+                frames.append((rpdo.cob_id, ax.rpdo_layout.pack([values[i] for i in
+                                                                 ax.rpdo_layout.indexes])))
+                continue
+            for index, v in values.items():
+                rpdo[f"0x{index:04X}"].raw = v
+            frames.append((rpdo.cob_id, bytes(rpdo.data)))
+        for cob_id, data in frames:
+            net.send_message(cob_id, data)
 
     def exchange(self) -> None:
         """One control cycle (see the module docstring).
@@ -867,7 +894,7 @@ class Cia402Card(MotionCard):
         with self._cond:
             before = [list(ax.rx) for ax in self.axes]
         try:
-            self._send_rpdos()
+            self._send_rpdos(net)
             if not self.timer_sync:
                 net.sync.transmit()
         except can.CanError as exc:
@@ -883,24 +910,30 @@ class Cia402Card(MotionCard):
             return
         deadline = time.monotonic() + self.opts.tpdo_timeout_s
         with self._cond:
-            while not all(ax.rx[0] > b[0] and ax.rx[1] > b[1]
-                          for ax, b in zip(self.axes, before, strict=True)):
-                if self._bus_off:
-                    raise DeviceOperationError(self.name, self._bus_problem)
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    self.tpdo_timeouts += 1
-                    late = [str(ax.nid) for ax, b in zip(self.axes, before, strict=True)
-                            if not (ax.rx[0] > b[0] and ax.rx[1] > b[1])]
-                    raise DeviceTimeoutError(self.name, f"node {', '.join(late)}: no TPDO within "
-                                                        f"{self.opts.tpdo_timeout_s:g} s after "
-                                                        "SYNC")
-                self._cond.wait(left)
+            self._awaited = before
+            try:
+                while not self._tpdos_in(before):
+                    if self._bus_off:
+                        raise DeviceOperationError(self.name, self._bus_problem)
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        self.tpdo_timeouts += 1
+                        late = [str(ax.nid) for ax, b in zip(self.axes, before, strict=True)
+                                if not (ax.rx[0] > b[0] and ax.rx[1] > b[1])]
+                        raise DeviceTimeoutError(self.name, f"node {', '.join(late)}: no TPDO "
+                                                            f"within {self.opts.tpdo_timeout_s:g}"
+                                                            " s after SYNC")
+                    self._cond.wait(left)
+            finally:
+                self._awaited = None
 
     def _poll(self) -> None:
-        """One statusword poll while waiting for a state: a cycle, then a short pause."""
+        """One SYNC cycle while waiting on a drive, then, when no statusword moved, POLL_S before
+        the next: the SYNC period while waiting (a drive that takes wall time, e.g. to switch its
+        power stage on, is not flooded with SYNCs); a drive that answers at once costs no pause."""
+        before = [ax.fb[c.STATUSWORD] for ax in self.axes]
         self._cycle(wait=True)
-        if self.POLL_S:
+        if self.POLL_S and before == [ax.fb[c.STATUSWORD] for ax in self.axes]:
             time.sleep(self.POLL_S)
 
     # CiA 402 state machine, by time and statusword (canopen BaseNode402's algorithm) -------------
@@ -1004,7 +1037,17 @@ class Cia402Card(MotionCard):
     def status(self, axis: int) -> AxisStatus:
         ax = self.axes[axis]
         with self._cond:
+            key = (ax.rx[0], ax.rx[1], ax.last_emcy)
+            if ax.status_cache is not None and ax.status_cache[0] == key:
+                return ax.status_cache[1]
             fb = dict(ax.fb)
+        st = self._status_of(ax, fb)
+        with self._cond:
+            if key == (ax.rx[0], ax.rx[1], ax.last_emcy):
+                ax.status_cache = (key, st)
+        return st
+
+    def _status_of(self, ax: _Axis, fb: dict[int, int]) -> AxisStatus:
         sw, di = fb[c.STATUSWORD], fb[c.DIGITAL_INPUTS]
         state = state_of(sw)
         fault = ""
@@ -1168,8 +1211,8 @@ class Cia402Card(MotionCard):
         """Identity (0x1018), device type, NMT state, statusword, errors of every node, read by SDO
         without changing anything (the card must be ``connect``-ed, not opened)."""
         deadline = time.monotonic() + wait_s
-        while any(ax.last_heartbeat is None for ax in self.axes) and time.monotonic() < deadline:
-            time.sleep(0.01)
+        for ax in self.axes:
+            ax.heard.wait(max(0.0, deadline - time.monotonic()))
         out = []
         for ax in self.axes:
             info: dict[str, Any] = {"node": ax.nid}
@@ -1253,6 +1296,15 @@ class Cia402Card(MotionCard):
 _channel_ids = itertools.count()
 
 
+def _virtual_bus(cls: type[can.BusABC]) -> Callable[..., can.BusABC]:
+    """A bus factory for ``cls`` on the virtual interface, can.Bus for any other."""
+    def make(**kwargs: Any) -> can.BusABC:
+        if kwargs.get("interface") != "virtual":
+            return can.Bus(**kwargs)
+        return cls(**{k: v for k, v in kwargs.items() if k != "interface"})
+    return make
+
+
 class CanopenScara(ScaraArm):
     """The SCARA arm on CiA 402 drives (``scara+canopen``) or their simulation (``scara+fake``)."""
 
@@ -1271,7 +1323,7 @@ class CanopenScara(ScaraArm):
         clock = context.get("clock")
         lockstep = bool(getattr(clock, "lockstep", fake)) if clock is not None else fake
         if fake:
-            from drivers.scara_drive_sim import DriveBehaviour, DriveRack
+            from drivers.scara_drive_sim import DriveBehaviour, DriveRack, SimVirtualBus
             from sim_backends.scara import ScaraPlant
 
             plant = context.get("plant")
@@ -1285,7 +1337,8 @@ class CanopenScara(ScaraArm):
                              plant_step_s=opts.plant_step_s)
             card = Cia402Card(name, opts, bus_kwargs={"channel": channel, "interface": "virtual",
                                                       **opts.bus_kwargs},
-                              clock=clock, lockstep=lockstep, on_close=rack.stop)
+                              clock=clock, lockstep=lockstep, on_close=rack.stop,
+                              bus_factory=_virtual_bus(SimVirtualBus))
             return cls(name, card, rack)
         interface, channel = parse_interface_channel(url.raw)
         if not interface or not channel:

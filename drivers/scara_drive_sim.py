@@ -35,12 +35,17 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import can
 import canopen
+from can.interfaces.virtual import VirtualBus
+from canopen.objectdictionary import ODVariable
 
 from drivers import cia402 as c
 from sim_backends.scara import ScaraPlant
@@ -50,6 +55,35 @@ log = logging.getLogger(__name__)
 HOME_SWITCH_HALF_WIDTH_RAD = math.radians(1.0)
 DAC_FULL_SCALE = 32767
 ALL_HOMING_METHODS = (1, 2, *range(3, 15), 17, 18, *range(19, 31), 33, 34, 35, 37)
+
+
+class SimVirtualBus(VirtualBus):
+    """python-can's virtual bus (the same channels: plain virtual buses on one join it) with
+    ``send`` as python-can 4.6 has it, except that each receiver's copy of the frame is made by
+    ``can.Message`` itself instead of ``copy.deepcopy`` (the same fields, a fresh data buffer,
+    at a fifth of the cost: seven frames per lockstep cycle)."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = msg.timestamp if self.preserve_timestamps else time.time()
+        all_sent = True
+        for bus_queue in self.channel:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            copy = can.Message(timestamp=timestamp, arbitration_id=msg.arbitration_id,
+                               is_extended_id=msg.is_extended_id,
+                               is_remote_frame=msg.is_remote_frame,
+                               is_error_frame=msg.is_error_frame, channel=self.channel_id,
+                               dlc=msg.dlc, data=bytearray(msg.data), is_fd=msg.is_fd,
+                               is_rx=bus_queue is not self.queue,
+                               bitrate_switch=msg.bitrate_switch,
+                               error_state_indicator=msg.error_state_indicator)
+            try:
+                bus_queue.put(copy, block=True, timeout=timeout)
+            except queue.Full:
+                all_sent = False
+        if not all_sent:
+            raise can.CanOperationError("Could not send message to one or more recipients")
 
 
 def torque_scaling(peak_nm: float) -> tuple[int, int]:
@@ -157,6 +191,16 @@ class SimulatedDrive:
             if not present:
                 del d[index]
         self.node = canopen.LocalNode(node_id, d)
+        #: objects whose value is the drive's live state, not a stored parameter
+        self._live: dict[int, Callable[[], int]] = {
+            c.STATUSWORD: self.statusword, c.MODES_OF_OPERATION_DISPLAY: self._mode_shown,
+            c.POSITION_ACTUAL_VALUE: self._counts, c.VELOCITY_ACTUAL_VALUE: self._velocity,
+            c.DIGITAL_INPUTS: self._inputs, c.ERROR_CODE: lambda: self.fault_code,
+            c.TORQUE_ACTUAL_VALUE: lambda: round(self.applied_nm / self.unit_nm)}
+        self._objs: dict[tuple[int, int], Any] = {}
+        #: the PDO mapping taken at NMT start: RPDO layouts by COB-ID, TPDOs with theirs
+        self._rpdo_layouts: dict[int, c.PdoLayout | None] = {}
+        self._tpdo_plan: list[tuple[Any, c.PdoLayout | None]] = []
         self.node.add_read_callback(self._on_sdo_read)
         self.node.add_write_callback(self._on_sdo_write)
         self.state = "NOT READY TO SWITCH ON"
@@ -225,11 +269,7 @@ class SimulatedDrive:
 
     # SDO hooks ---------------------------------------------------------------------------------
     def _on_sdo_read(self, index: int, subindex: int, od: Any) -> int | None:
-        live = {c.STATUSWORD: self.statusword, c.MODES_OF_OPERATION_DISPLAY: self._mode_shown,
-                c.POSITION_ACTUAL_VALUE: self._counts, c.VELOCITY_ACTUAL_VALUE: self._velocity,
-                c.DIGITAL_INPUTS: self._inputs, c.ERROR_CODE: lambda: self.fault_code,
-                c.TORQUE_ACTUAL_VALUE: lambda: round(self.applied_nm / self.unit_nm)}
-        fn = live.get(index)
+        fn = self._live.get(index)
         return None if fn is None else int(fn())
 
     def _on_sdo_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
@@ -253,9 +293,20 @@ class SimulatedDrive:
         # other modes are refused silently (the SDO is acknowledged): 0x6061 tells
 
     def param(self, index: int, sub: int = 0) -> int:
-        sdo: Any = self.node.sdo
-        var = sdo[index] if sub == 0 else sdo[index][sub]
-        return int(var.raw)
+        """The drive's own value of an object: what an SDO upload of it returns, read from the
+        node's store (written value, else the dictionary's) without an SDO transfer."""
+        live = self._live.get(index)
+        if live is not None:
+            return int(live())
+        obj = self._objs.get((index, sub))
+        if obj is None:
+            entry: Any = self.node.object_dictionary[index]
+            obj = self._objs[(index, sub)] = entry if isinstance(entry, ODVariable) \
+                else entry[sub]
+        raw = self.node.data_store.get(index, {}).get(sub)
+        if raw is None:                    # never written: the dictionary's value or default
+            raw = self.node.get_data(index, sub)
+        return int(obj.decode_raw(raw))
 
     # CiA 402 state machine (drive side) -------------------------------------------------------
     def boot(self) -> None:
@@ -379,8 +430,24 @@ class SimulatedDrive:
         self.applied_nm = self.plant.set_torque(self.axis, tau_nm)
 
     # PDOs and SYNC ----------------------------------------------------------------------------
+    def take_pdo_mapping(self) -> None:
+        """NMT start: the PDO communication and mapping parameters (0x1400-0x1BFF) as written
+        now are the ones the drive runs with until the next start."""
+        self.node.rpdo.read()
+        self.node.tpdo.read()
+        self._rpdo_layouts = {}
+        for rpdo in self.node.rpdo.values():
+            if rpdo.enabled:
+                self._rpdo_layouts[rpdo.cob_id] = c.PdoLayout.of(rpdo)
+                if self.on_rpdo not in rpdo.callbacks:
+                    rpdo.add_callback(self.on_rpdo)
+        self._tpdo_plan = [(t, c.PdoLayout.of(t)) for t in self.node.tpdo.values()
+                           if t.enabled and t.trans_type is not None]
+
     def on_rpdo(self, pdo_map: Any) -> None:
-        values = {int(var.index): int(var.raw) for var in pdo_map}
+        layout = self._rpdo_layouts.get(pdo_map.cob_id)
+        values = layout.unpack(pdo_map.data) if layout is not None \
+            else {int(var.index): int(var.raw) for var in pdo_map}
         if pdo_map.trans_type is not None and pdo_map.trans_type <= 240:
             self.pending.update(values)          # synchronous: takes effect at the next SYNC
             return
@@ -449,22 +516,22 @@ class SimulatedDrive:
         self.offset_counts = self.param(c.HOME_OFFSET) - raw
 
     def _send_tpdos(self) -> None:
-        values = {c.STATUSWORD: self.statusword(),
-                  c.MODES_OF_OPERATION_DISPLAY: self._mode_shown(),
-                  c.POSITION_ACTUAL_VALUE: self._counts(),
-                  c.VELOCITY_ACTUAL_VALUE: self._velocity(),
-                  c.DIGITAL_INPUTS: self._inputs(), c.ERROR_CODE: self.fault_code,
-                  c.TORQUE_ACTUAL_VALUE: round(self.applied_nm / self.unit_nm)}
-        for tpdo in self.node.tpdo.values():
-            if not tpdo.enabled or tpdo.trans_type is None:
-                continue
+        """Synchronous TPDOs (type 1-240) due at this SYNC, every value sampled before the first
+        is sent (CiA 301 7.2.2.2: sampled at the SYNC)."""
+        frames: list[tuple[int, bytes]] = []
+        for tpdo, layout in self._tpdo_plan:
             t = tpdo.trans_type
             if not (1 <= t <= 240 and self.sync_count % t == 0):
                 continue
+            if layout is not None:
+                values = [self.param(index, sub) for index, sub in layout.entries]
+                frames.append((tpdo.cob_id, layout.pack(values)))
+                continue
             for var in tpdo:
-                if var.index in values:
-                    var.raw = values[var.index]
-            tpdo.transmit()
+                var.raw = self.param(int(var.index), int(var.subindex))
+            frames.append((tpdo.cob_id, bytes(tpdo.data)))
+        for cob_id, data in frames:
+            self.node.network.send_message(cob_id, data)
 
     # heartbeat consumer (0x1016) ---------------------------------------------------------------
     def consumer_entries(self) -> list[tuple[int, float]]:
@@ -548,8 +615,6 @@ class DriveRack:
     simulation steps it.
     """
 
-    MONITOR_PERIOD_S = 0.005
-
     def __init__(self, channel: str, plant: ScaraPlant, node_ids: list[int], *,
                  interface: str = "virtual", behaviour: DriveBehaviour | None = None,
                  plant_step_s: float = 0.0, bus_options: dict[str, Any] | None = None) -> None:
@@ -561,6 +626,7 @@ class DriveRack:
         self.plant_step_s = plant_step_s
         self.network: canopen.Network | None = None
         self._lock = threading.RLock()
+        self._wake = threading.Condition(self._lock)   # the heartbeat consumer's timers
         self._stop = threading.Event()
         self._monitor: threading.Thread | None = None
         self._hb_subscribed: set[int] = set()
@@ -572,9 +638,11 @@ class DriveRack:
     def start(self) -> None:
         if self.network is not None:
             return
-        net = canopen.Network()
+        bus = SimVirtualBus(self.channel, **self.bus_options) if self.interface == "virtual" \
+            else can.Bus(channel=self.channel, interface=self.interface, **self.bus_options)
+        net = canopen.Network(bus)
         net.NOTIFIER_CYCLE = 0.05
-        net.connect(channel=self.channel, interface=self.interface, **self.bus_options)
+        net.connect()
         self.network = net
         for d in self.drives:
             net.add_node(d.node)
@@ -590,6 +658,8 @@ class DriveRack:
 
     def stop(self) -> None:
         self._stop.set()
+        with self._wake:
+            self._wake.notify()
         if self._monitor is not None:
             self._monitor.join(1.0)
             self._monitor = None
@@ -632,11 +702,7 @@ class DriveRack:
                     d.abort_connection("NMT reset")
                     self._boot(d, comm_only=cmd == 0x82)
                 elif cmd == 0x01:       # OPERATIONAL: take the PDO mapping the master wrote
-                    d.node.rpdo.read()
-                    d.node.tpdo.read()
-                    for rpdo in d.node.rpdo.values():
-                        if rpdo.enabled and d.on_rpdo not in rpdo.callbacks:
-                            rpdo.add_callback(d.on_rpdo)
+                    d.take_pdo_mapping()
                 elif cmd in (0x02, 0x80):  # stopped / pre-operational while enabled
                     d.abort_connection("NMT stop" if cmd == 0x02 else "NMT pre-operational")
 
@@ -651,6 +717,7 @@ class DriveRack:
             for d in self.drives:
                 d.heartbeat_seen[nid] = now
                 d.heartbeat_lost.discard(nid)
+            self._wake.notify()     # the consumer timers restart (and 0x1016 is read anew)
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         with self._lock:
@@ -663,22 +730,31 @@ class DriveRack:
 
     def _watch(self) -> None:
         """Heartbeat consumer (CiA 301 7.2.8.3.2.2): monitoring of a producer starts with its
-        first heartbeat; silence beyond the consumer time is a heartbeat event (EMCY 0x8130)."""
-        while not self._stop.wait(self.MONITOR_PERIOD_S):
-            now = time.monotonic()
-            with self._lock:
-                if self.network is None:
-                    return
-                for d in self.drives:
-                    if d.node.nmt.state not in ("OPERATIONAL", "PRE-OPERATIONAL"):
-                        continue
-                    for nid, limit_s in d.consumer_entries():
-                        seen = d.heartbeat_seen.get(nid)
-                        if seen is None or nid in d.heartbeat_lost or now - seen <= limit_s:
-                            continue
-                        d.heartbeat_lost.add(nid)
-                        d.events.append((now, f"heartbeat of node {nid} lost"))
-                        if d.state != "FAULT":
-                            if d.param(c.ABORT_CONNECTION_OPTION_CODE) != c.ABORT_FAULT:
-                                d.node.emcy.send(c.EMCY_HEARTBEAT, c.ER_COMMUNICATION)
-                            d.abort_connection(f"heartbeat of node {nid}")
+        first heartbeat, each heartbeat restarts its consumer timer, silence beyond the consumer
+        time is a heartbeat event (EMCY 0x8130). The timers as one thread that sleeps until the
+        earliest expiry and is woken by every heartbeat received (and by ``stop``)."""
+        with self._wake:
+            while not self._stop.is_set() and self.network is not None:
+                due = self._expire_consumers(time.monotonic())
+                self._wake.wait(None if due is None else max(0.0, due - time.monotonic()))
+
+    def _expire_consumers(self, now: float) -> float | None:
+        """Act on every consumer time run out by ``now``; the next expiry (None: none runs)."""
+        due: float | None = None
+        for d in self.drives:
+            if d.node.nmt.state not in ("OPERATIONAL", "PRE-OPERATIONAL"):
+                continue
+            for nid, limit_s in d.consumer_entries():
+                seen = d.heartbeat_seen.get(nid)
+                if seen is None or nid in d.heartbeat_lost:
+                    continue
+                if now - seen <= limit_s:
+                    due = seen + limit_s if due is None else min(due, seen + limit_s)
+                    continue
+                d.heartbeat_lost.add(nid)
+                d.events.append((now, f"heartbeat of node {nid} lost"))
+                if d.state != "FAULT":
+                    if d.param(c.ABORT_CONNECTION_OPTION_CODE) != c.ABORT_FAULT:
+                        d.node.emcy.send(c.EMCY_HEARTBEAT, c.ER_COMMUNICATION)
+                    d.abort_connection(f"heartbeat of node {nid}")
+        return due

@@ -8,6 +8,7 @@ fixed-step RK4 sub-steps (``max_substep_s``) inside each control period.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -113,23 +114,30 @@ class ScaraPlant(Plant):
         """τ needed for (q, q̇, q̈) — for tests and for checking an identified feed-forward."""
         return self.mass_matrix(q) @ ddq + self.bias_nm(q, dq)
 
-    def _deriv(self, q1: float, q2: float, w1: float, w2: float) -> tuple[float, float]:
-        """q̈ from M(q)q̈ = τ − bias, with the 2×2 inverse in closed form (scalar code: fast)."""
+    def _deriv_fn(self) -> Callable[[float, float, float, float], tuple[float, float]]:
+        """q̈(q, q̇) from M(q)q̈ = τ − bias under the step's torques, the 2×2 inverse in closed
+        form: scalar code, the constant leading terms of each sum added once per step, in the
+        order the sum adds them (the same floating-point results as summing them per call)."""
         p = self.params
-        c2, s2 = math.cos(q2), math.sin(q2)
         a = p.m2_kg * p.l1_m * p.lc2_m
-        m22 = p.i2_kg_m2 + p.m2_kg * p.lc2_m ** 2
-        m12 = m22 + a * c2
-        m11 = (p.i1_kg_m2 + p.m1_kg * p.lc1_m ** 2 + p.jm1_kg_m2 + p.i2_kg_m2
-               + p.m2_kg * (p.l1_m ** 2 + p.lc2_m ** 2) + 2 * a * c2)
-        m22 += p.jm2_kg_m2
-        h = a * s2
-        eps = p.coulomb_eps_rad_s
-        r1 = (self._tau1 + h * w2 * (2 * w1 + w2) - p.fv1_nm_s_rad * w1
-              - p.fc1_nm * math.tanh(w1 / eps))
-        r2 = self._tau2 - h * w1 * w1 - p.fv2_nm_s_rad * w2 - p.fc2_nm * math.tanh(w2 / eps)
-        det = m11 * m22 - m12 * m12
-        return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+        m22_0 = p.i2_kg_m2 + p.m2_kg * p.lc2_m ** 2
+        m11_0 = (p.i1_kg_m2 + p.m1_kg * p.lc1_m ** 2 + p.jm1_kg_m2 + p.i2_kg_m2
+                 + p.m2_kg * (p.l1_m ** 2 + p.lc2_m ** 2))
+        a2, m22 = 2 * a, m22_0 + p.jm2_kg_m2
+        fv1, fv2, fc1, fc2 = p.fv1_nm_s_rad, p.fv2_nm_s_rad, p.fc1_nm, p.fc2_nm
+        eps, tau1, tau2 = p.coulomb_eps_rad_s, self._tau1, self._tau2
+        cos, sin, tanh = math.cos, math.sin, math.tanh
+
+        def deriv(q1: float, q2: float, w1: float, w2: float) -> tuple[float, float]:
+            c2 = cos(q2)
+            m12 = m22_0 + a * c2
+            m11 = m11_0 + a2 * c2
+            h = a * sin(q2)
+            r1 = tau1 + h * w2 * (2 * w1 + w2) - fv1 * w1 - fc1 * tanh(w1 / eps)
+            r2 = tau2 - h * w1 * w1 - fv2 * w2 - fc2 * tanh(w2 / eps)
+            det = m11 * m22 - m12 * m12
+            return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
+        return deriv
 
     def step(self, dt_s: float) -> None:
         n = max(1, math.ceil(dt_s / self.params.max_substep_s - 1e-9))
@@ -137,19 +145,20 @@ class ScaraPlant(Plant):
         q1, q2, w1, w2 = (float(v) for v in self.x)
         self._tau1, self._tau2 = float(self.tau_nm[0]), float(self.tau_nm[1])
         stop = self.params.q_limit_rad + self.params.stop_margin_rad
-        f = self._deriv
+        f = self._deriv_fn()
+        hh, h6 = 0.5 * h, h / 6.0
         for _ in range(n):
             a1, b1 = f(q1, q2, w1, w2)
-            a2, b2 = f(q1 + 0.5 * h * w1, q2 + 0.5 * h * w2, w1 + 0.5 * h * a1, w2 + 0.5 * h * b1)
-            v1, v2 = w1 + 0.5 * h * a1, w2 + 0.5 * h * b1
-            a3, b3 = f(q1 + 0.5 * h * v1, q2 + 0.5 * h * v2, w1 + 0.5 * h * a2, w2 + 0.5 * h * b2)
-            u1, u2 = w1 + 0.5 * h * a2, w2 + 0.5 * h * b2
+            a2, b2 = f(q1 + hh * w1, q2 + hh * w2, w1 + hh * a1, w2 + hh * b1)
+            v1, v2 = w1 + hh * a1, w2 + hh * b1
+            a3, b3 = f(q1 + hh * v1, q2 + hh * v2, w1 + hh * a2, w2 + hh * b2)
+            u1, u2 = w1 + hh * a2, w2 + hh * b2
             a4, b4 = f(q1 + h * u1, q2 + h * u2, w1 + h * a3, w2 + h * b3)
             y1, y2 = w1 + h * a3, w2 + h * b3
-            q1 += h / 6.0 * (w1 + 2 * v1 + 2 * u1 + y1)
-            q2 += h / 6.0 * (w2 + 2 * v2 + 2 * u2 + y2)
-            w1 += h / 6.0 * (a1 + 2 * a2 + 2 * a3 + a4)
-            w2 += h / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
+            q1 += h6 * (w1 + 2 * v1 + 2 * u1 + y1)
+            q2 += h6 * (w2 + 2 * v2 + 2 * u2 + y2)
+            w1 += h6 * (a1 + 2 * a2 + 2 * a3 + a4)
+            w2 += h6 * (b1 + 2 * b2 + 2 * b3 + b4)
             if abs(q1) > stop:  # inelastic mechanical end stops
                 q1, w1 = math.copysign(stop, q1), 0.0
                 self.stop_hits += 1

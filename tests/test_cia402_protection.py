@@ -2,8 +2,8 @@
 private watchdog): the host's heartbeat consumed by each drive (0x1016) with the 0x6007
 abort-connection reaction; bus-off and error-passive seen by the host; EMCY warnings vs errors.
 
-Stated reaction time: a drive stops within its consumer time (``host_timeout_ms``, here 500 ms)
-after the host's last heartbeat, plus the drive's monitoring period (5 ms in the fake).
+Stated reaction time: a drive stops once its consumer time (``host_timeout_ms``, here 500 ms)
+has passed since the host's last heartbeat (each heartbeat restarts the fake's consumer timer).
 """
 
 from __future__ import annotations
@@ -101,6 +101,24 @@ def test_abort_option_fault_puts_the_drives_in_fault():
         assert _wait_for(lambda: {dev.rack.drive(n).state for n in (1, 2)} == {"FAULT"})
         assert list(plant.tau_nm) == [0.0, 0.0]
         assert dev.rack.drive(1).fault_code == c.EMCY_HEARTBEAT
+    finally:
+        dev.close()
+
+
+def test_a_consumer_time_written_while_monitoring_applies_from_the_next_heartbeat():
+    dev, _ = _open()
+    try:
+        time.sleep(0.25)
+        _run(dev, 3)
+        # node 1 now gives the host 100 ms, node 2 keeps 500 ms (CiA 301 0x1016)
+        dev.card._sdo_write(dev.card.axes[0], c.CONSUMER_HEARTBEAT_TIME, (127 << 16) | 100, sub=1)
+        time.sleep(0.25)                              # a few more host heartbeats
+        dev.card.silence_host()
+        assert _wait_for(lambda: {dev.rack.drive(n).state for n in (1, 2)}
+                         == {"QUICK STOP ACTIVE"})
+        stops = [next(t for t, what in dev.rack.drive(n).events if what.startswith("quick stop"))
+                 for n in (1, 2)]
+        assert stops[0] < stops[1]                    # the shorter consumer time ran out first
     finally:
         dev.close()
 
