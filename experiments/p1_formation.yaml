@@ -195,9 +195,11 @@ uncertainty:
 # Table 3 (15 s, camera) is not compared number by number: our runs last 10 s (duration_s is
 # shared with Table 2's cases); its ordering is the same claim as Table 2's and its figures are
 # printed beside ours in the ordering and C1 → C2 checks.
-# `python -m hil.studies.p1_formation.sweep` prints the ordering for CA k ∈ {0.5, 1, 2, 3} ×
-# NFC scale ∈ {0.5, 1, 2, unnormalised} on epuck1 and p1_paper, and ITSE/ITAE under the
-# candidate definitions (dt or not, m or cm, the formula read literally) against Table 2.
+# The report carries the ordering for CA k ∈ {0.5, 1, 2, 3} × NFC scale ∈ {0.5, 1, 2,
+# unnormalised} (check "gain map", direct-plant runs, figure p1_gain_map.png) and ITSE/ITAE
+# under the candidate definitions (dt or not, m or cm, Σe inside) against Table 2 (check
+# "... under every reading"); `python -m hil.studies.p1_formation.sweep` does both through the
+# bus for epuck1 and p1_paper at once.
 metrics:
   integration: trapezoid
   converge_window_s: 1.0

@@ -101,6 +101,39 @@ def _checks(summary: Mapping[str, Any]) -> str:
     return _table(["", "check", "detail"], rows, table_id="checks")
 
 
+def _png(path: Path, caption: str) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return (f"<figure><img alt=\"{_e(path.stem)}\" src=\"data:image/png;base64,{data}\">"
+            f"<figcaption>{_e(caption)}</figcaption></figure>")
+
+
+def _check_tables(folder: Path, summary: Mapping[str, Any]) -> str:
+    """The tables some checks carry as their evidence (``check["table"]``), each with its
+    caption and, when drawn, its figure beside it."""
+    out = []
+    for i, check in enumerate(summary.get("checks", [])):
+        table = check.get("table")
+        if not isinstance(table, Mapping):
+            continue
+        out.append(f"<h3>{_e(table.get('title', check.get('name', '')))}</h3>"
+                   f"<p class=\"meta\">{_status('PASS' if check.get('passed') else 'FAIL')} "
+                   f"{_e(check.get('name', ''))}</p>")
+        out.append(_table([str(c) for c in table.get("columns", [])],
+                          [[_e(c) for c in row] for row in table.get("rows", [])],
+                          table_id=f"check-table-{i}"))
+        if table.get("caption"):
+            out.append(f"<p class=\"meta\">{_e(table['caption'])}</p>")
+        figure = folder / str(table.get("figure", ""))
+        if table.get("figure") and figure.is_file():
+            out.append(_png(figure, figure.name))
+    return "".join(out)
+
+
+def _table_figures(summary: Mapping[str, Any]) -> set[str]:
+    return {str(c["table"]["figure"]) for c in summary.get("checks", [])
+            if isinstance(c.get("table"), Mapping) and c["table"].get("figure")}
+
+
 def _flat(prefix: str, value: Any) -> Iterable[tuple[str, Any]]:
     if isinstance(value, Mapping):
         for k, v in value.items():
@@ -125,12 +158,10 @@ def _verifier(summary: Mapping[str, Any]) -> str:
     return _table(["run", *keys], rows, set(range(1, len(keys) + 1)), "verifier")
 
 
-def _plots(folder: Path) -> str:
-    figures = []
-    for png in sorted(folder.glob("*.png")):
-        data = base64.b64encode(png.read_bytes()).decode("ascii")
-        figures.append(f"<figure><img alt=\"{_e(png.stem)}\" src=\"data:image/png;base64,"
-                       f"{data}\"><figcaption>{_e(png.name)}</figcaption></figure>")
+def _plots(folder: Path, shown: set[str] | None = None) -> str:
+    """Every PNG of the folder but those ``shown`` beside their check's table."""
+    figures = [_png(png, png.name) for png in sorted(folder.glob("*.png"))
+               if png.name not in (shown or set())]
     return "".join(figures) or "<p>No plots (the run was made with --no-plots, or the study " \
         "draws none): <code>hil report</code> draws them.</p>"
 
@@ -154,12 +185,12 @@ def report_html(folder: Path, summary: Mapping[str, Any]) -> str:
     if description:
         body.append(f"<p>{_e(description)}</p>")
     body += ["<h2>Ours beside the paper</h2>", _metrics(summary),
-             "<h2>Checks</h2>", _checks(summary),
+             "<h2>Checks</h2>", _checks(summary), _check_tables(folder, summary),
              "<h2>Verifier</h2>", _verifier(summary),
              "<h2>Runs</h2>", _runs(folder, summary),
              "<p class=\"meta\">Each run's <code>recording.mcap</code> opens in Foxglove with "
              "<code>docs/foxglove_layout.json</code> (arena, robots, camera, plots).</p>",
-             "<h2>Plots</h2>", _plots(folder),
+             "<h2>Plots</h2>", _plots(folder, _table_figures(summary)),
              "<h2>The experiment as run</h2>", f"<pre id=\"experiment\">{_e(text)}</pre>"]
     return _page(f"hil: {title}", body)
 

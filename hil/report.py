@@ -49,11 +49,30 @@ def format_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def format_check_table(table: dict[str, Any]) -> str:
+    """A check's evidence table (``check["table"]``, e.g. P1's gain map), indented under it."""
+    rows = [list(map(str, table.get("columns", [])))] + \
+        [list(map(str, r)) for r in table.get("rows", [])]
+    n = max((len(r) for r in rows), default=0)
+    rows = [r + [""] * (n - len(r)) for r in rows]
+    widths = [max(len(r[i]) for r in rows) for i in range(n)]
+    lines = [f"    {table.get('title', '')}"]
+    for i, row in enumerate(rows):
+        lines.append("    " + "  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)))
+        if i == 0:
+            lines.append("    " + "  ".join("-" * w for w in widths))
+    if table.get("caption"):
+        lines.append(f"    {table['caption']}")
+    return "\n".join(lines)
+
+
 def format_checks(summary: dict[str, Any]) -> str:
     lines = []
     for check in summary.get("checks", []):
         mark = "PASS" if check["passed"] else "FAIL"
         lines.append(f"[{mark}] {check['name']}: {check['detail']}")
+        if isinstance(check.get("table"), dict):
+            lines.append(format_check_table(check["table"]))
     return "\n".join(lines)
 
 

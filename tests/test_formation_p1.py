@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -236,3 +237,107 @@ def test_expression_runtime_errors_are_value_errors():
         compile_expression("exp(t)")(t=1e6)
     with pytest.raises(ValueError, match="needs t"):
         compile_expression("t")()
+
+
+# the report's tables: readings of ITSE/ITAE and the baselines' gain map ---------------------
+def _results(values: dict[tuple[str, str], tuple[float, float]], literal_scale=None):
+    """Runs whose metrics give ITSE/ITAE ``values`` (the other readings derived from them)."""
+    from hil.studies.base import RunResult, RunSpec
+
+    out = []
+    for (case, ctrl), (itse, itae) in values.items():
+        lit = (literal_scale or {}).get((case, ctrl), 1.0)
+        out.append(RunResult(RunSpec(case, ctrl), {
+            "ITSE": itse, "ITAE": itae, "ITSE_sum": itse * 10, "ITAE_sum": itae * 10,
+            "ITSE_literal": itse * lit, "ITAE_literal": itae * lit}, {}))
+    return out
+
+
+ORDERED = {(c, k): v for c in ("C1", "C2") for k, v in
+           (("CA", (1.4, 18.0)), ("NFC", (0.6, 12.0)), ("ANFFC", (0.1, 2.0)))}
+
+
+def _paper():
+    from hil.experiment import load_experiment
+
+    exp = load_experiment(Path(__file__).resolve().parent.parent / "experiments"
+                          / "p1_formation.yaml")
+    return exp.study.config.paper
+
+
+def test_reading_metrics_sum_and_literal():
+    from hil.studies.p1_formation.scoring import reading_metrics
+
+    t = np.array([0.0, 0.1, 0.2])
+    E = np.zeros((3, 3, 2))
+    E[:, 0, 0], E[:, 1, 0] = 0.1, -0.1       # they cancel in the Σe-inside reading
+    m = reading_metrics(t, E, "trapezoid")
+    assert m["ITSE_sum"] == pytest.approx(np.sum(t * 0.02))
+    assert m["ITAE_sum"] == pytest.approx(np.sum(t * 0.2))
+    assert m["ITSE_literal"] == 0.0 and m["ITAE_literal"] == 0.0
+
+
+def test_reading_check_shows_table2_beside_every_reading():
+    from hil.studies.p1_formation.readings import READINGS, reading_check
+
+    check = reading_check(_results(ORDERED), ["C1", "C2"], _paper())
+    assert check is not None and check.passed
+    table = check.as_dict()["table"]
+    assert len(table["columns"]) == 3 + len(READINGS)
+    first = table["rows"][0]
+    assert first[:3] == ["C1", "CA", "47.4 / 256.7"]
+    assert first[3].startswith("1.4 / 18 (×0.03 / ×0.07)")
+    assert first[5].startswith("1.4e+04 / 1.8e+03")            # cm: × 1e4, × 1e2
+    assert table["rows"][-2][3:] == ["holds"] * len(READINGS)
+
+
+def test_reading_check_fails_when_the_sum_inside_reverses_the_ordering():
+    """Negative control: the Σe-inside reading alone puts NFC below the ANFFC in C2."""
+    from hil.studies.p1_formation.readings import reading_check
+
+    check = reading_check(_results(ORDERED, {("C2", "NFC"): 0.1}), ["C1", "C2"], _paper())
+    assert check is not None and not check.passed
+    assert check.as_dict()["table"]["rows"][-2][-1] == "fails: C2 ITSE, C2 ITAE"
+    assert reading_check(_results({k: v for k, v in ORDERED.items() if k[1] != "NFC"}),
+                         ["C1", "C2"], _paper()) is None
+
+
+def _gain_map(ca_k1_c1_itse: float):
+    from hil.studies.p1_formation.gains import CA_K, NFC_VARIANTS, GainMap
+
+    values = {}
+    for c in ("C1", "C2"):
+        values[(c, "ANFFC")] = (0.1, 2.0)
+        for n in NFC_VARIANTS:
+            values[(c, f"NFC {n}")] = (0.6, 12.0)
+        for k in CA_K:
+            values[(c, f"CA k{k:g}")] = (1.4 / k, 36.0 / k)
+    values[("C1", "CA k1")] = (ca_k1_c1_itse, 18.0)
+    return GainMap(["C1", "C2"], values, 1.0, "s1", 0.0, "p1")
+
+
+def test_gain_map_check_and_table():
+    from hil.report import format_checks
+    from hil.studies.p1_formation.gains import gain_map_check
+
+    check = gain_map_check(_gain_map(1.4), _results(ORDERED))
+    assert check.passed, check.detail
+    d = check.as_dict()
+    # CA k 3: CA ITSE 0.47 < NFC 0.6, ITAE 12 = NFC: the ordering fails on both indices
+    assert d["table"]["rows"][1][2] == "holds (ours)"
+    assert d["table"]["rows"][3][1] == "fails: all"
+    assert d["table"]["figure"] == "p1_gain_map.png"
+    assert "holds in 12 of 16" in check.detail
+    text = format_checks({"checks": [d]})
+    assert "CA k [1/s]" in text and "holds (ours)" in text
+
+
+def test_gain_map_check_fails_when_the_map_disagrees_with_the_runs():
+    """Negative control: the map's CA at k = 1 below the NFC in C1 ITSE while the runs hold."""
+    from hil.studies.p1_formation.gains import gain_map_check
+
+    check = gain_map_check(_gain_map(0.5), _results(ORDERED))
+    assert not check.passed and "C1 ITSE map fails, runs hold" in check.detail
+    off = _gain_map(1.4)
+    off.ours_k = 1.5
+    assert not gain_map_check(off, _results(ORDERED)).passed

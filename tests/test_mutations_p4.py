@@ -2,10 +2,13 @@
 or FIS construction) must make at least one of the paper's checks fail. The runs are the real
 ones (runner, bus, vehicle plants): the leader-selection file as shipped (2 s runs), and short
 formation runs on the cases where the mutation shows (1a: settles in ~60 s; 3a/4a: the fast
-leader, where the Velocity FIS is needed)."""
+leader, where the Velocity FIS is needed); the random-Δt file's case 1a for 300 s for the bus's
+hold of the leader's data between update instants (the check on the intervals the followers
+saw and on the leader data their commands used)."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -16,6 +19,7 @@ import hil.studies.p4_formation.agents as f_agents
 import hil.studies.p4_formation.study as f_study
 import hil.studies.p4_leader_selection.agents as ls_agents
 import hil.studies.p4_leader_selection.study as ls_study
+from hil import bus
 from hil.control import formation_p4
 from hil.control.formation_p4 import FormationFIS
 from hil.control.leader_selection import build_fis
@@ -176,3 +180,72 @@ def test_leader_signed_perpendicular_distance(tmp_path, monkeypatch):
                 "d_parn": self.d_parn}
     monkeypatch.setattr(LineMetrics, "fis_inputs", signed)
     assert _new_failures(tmp_path)
+
+
+# random update times (Table 20): the bus's hold between update instants ------------------------
+RANDOM_DT = ROOT / "p4_formation_random_dt.yaml"
+HELD = "hold it in between"
+
+
+def _random_dt(tmp_path: Path, *edits: tuple[str, str]) -> Path:
+    """Case 1a of the random-Δt file, 300 s (about 150 update intervals per follower)."""
+    text = RANDOM_DT.read_text().replace("extends: p4_formation_nonlinear.yaml",
+                                         f"extends: {ROOT / 'p4_formation_nonlinear.yaml'}")
+    text = text.replace("only_cases: [1a, 3a]", "only_cases: [1a]") + "duration_s: 300\n"
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / "p4_random_dt.yaml"
+    path.write_text(text)
+    return path
+
+
+def _hold(path: Path, out: Path) -> dict:
+    summary = Runner(load_experiment(path), RunOptions(out=out, progress=False)).run()
+    return next(c for c in summary["checks"] if HELD in c["name"])
+
+
+EVERY_TICK = ("bus:", "formation: {recompute: every_tick}\nbus:")
+
+
+@pytest.mark.parametrize("edits", [(), (EVERY_TICK,)], ids=["on_update", "every_tick"])
+def test_random_dt_unmutated_holds(tmp_path, edits):
+    check = _hold(_random_dt(tmp_path, *edits), tmp_path / "out")
+    assert check["passed"], check["detail"]
+
+
+def test_leader_data_not_held_between_updates(tmp_path, monkeypatch):
+    """The bus lets every fresh leader sample through (the hold of LinkSchedule removed): the
+    follower sees an update every period, mean 1 s against N(2, 0.5)."""
+    orig = bus.LinkSchedule.delivered
+
+    def no_hold(self, now_s, eps=1e-9):
+        self.update_s = 0.0
+        return orig(self, now_s, eps)
+    monkeypatch.setattr(bus.LinkSchedule, "delivered", no_hold)
+    check = _hold(_random_dt(tmp_path), tmp_path / "out")
+    assert not check["passed"] and "mean 1.000 s" in check["detail"], check["detail"]
+
+
+def test_update_times_not_random(tmp_path, monkeypatch):
+    """Δt always the mean (σ ignored): the intervals' sd is 0 against 0.645 s."""
+    monkeypatch.setattr(bus.LinkSchedule, "_interval_s", lambda self: self.update_s)
+    check = _hold(_random_dt(tmp_path), tmp_path / "out")
+    assert not check["passed"] and "sd 0.000 s" in check["detail"], check["detail"]
+
+
+def test_leader_dead_reckoned_between_updates(tmp_path, monkeypatch):
+    """The follower recomputes every period from the held sample moved on by its velocity:
+    the data it used changes between updates (and is not the sample it names)."""
+    orig = f_agents.FollowerAgent.leader_data
+
+    def moved(t_s, lead):
+        d = orig(t_s, lead)
+        age = t_s - float(lead["t_s"])
+        return dict(d, leader_x_m=d["leader_x_m"] + age * d["leader_vx_m_s"],
+                    leader_y_m=d["leader_y_m"] + age * d["leader_vy_m_s"])
+    monkeypatch.setattr(f_agents.FollowerAgent, "leader_data", staticmethod(moved))
+    path = _random_dt(tmp_path, EVERY_TICK)
+    check = _hold(path, tmp_path / "out")
+    assert not check["passed"] and not re.search(r"\b0 rows not held", check["detail"]), \
+        check["detail"]

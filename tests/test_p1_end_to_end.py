@@ -120,3 +120,27 @@ def test_camera_in_the_loop_passes_the_same_checks(p1_runs, tmp_path):
         # measured, not true, poses: close to the truth run's figures, not equal to them
         assert cam_run["metrics"]["ITSE"] != truth_run["metrics"]["ITSE"]
         assert cam_run["metrics"]["ITSE"] == pytest.approx(truth_run["metrics"]["ITSE"], rel=0.5)
+
+
+def test_report_carries_the_readings_table_and_the_gain_map(p1_runs, capsys):
+    """Issue 12: the metric readings against Table 2 and the CA k × NFC scale map are in the
+    summary (as their checks' tables), report.html (the map's figure beside it) and the
+    terminal report."""
+    from hil.html_report import report_html
+    from hil.report import format_report
+
+    folder = p1_runs[0] / "a"
+    summary = json.loads((folder / "summary.json").read_text())
+    tables = {c["name"]: c["table"] for c in summary["checks"] if "table" in c}
+    reading = next(t for n, t in tables.items() if "every reading" in n)
+    gain = next(t for n, t in tables.items() if n.startswith("gain map"))
+    assert [r[:3] for r in reading["rows"][:2]] == [["C1", "CA", "47.4 / 256.7"],
+                                                     ["C1", "NFC", "10.4 / 113.6"]]
+    assert sum("(ours)" in c for r in gain["rows"] for c in r) == 1
+    assert gain["rows"][1][0] == "1" and gain["rows"][1][2] == "holds (ours)"
+    assert (folder / gain["figure"]).stat().st_size > 10_000
+    page = report_html(folder, summary)
+    assert page.count('alt="p1_gain_map"') == 1 and 'id="check-table-' in page
+    assert "Σ, no dt [cm²s / cm s]" in page
+    text = format_report(summary)
+    assert "CA k [1/s]" in text and "table2 ITSE / ITAE" in text

@@ -86,6 +86,7 @@ def formation_metrics(data: RunData, t: np.ndarray, E: np.ndarray, followers: tu
            "ITAE": integrate(t * ab, t, metrics.integration),
            "e_rms_initial_m": float(rms[0]), "e_rms_final_m": float(np.mean(rms[final])),
            "e_max_final_m": float(np.max(np.abs(E[final])))}
+    out.update(reading_metrics(t, E, metrics.integration))
     sat = []
     for f in followers:
         cmd = data.commands.get(f, {})
@@ -95,6 +96,18 @@ def formation_metrics(data: RunData, t: np.ndarray, E: np.ndarray, followers: tu
         out["saturated_fraction"] = float(np.mean(np.concatenate(sat)))
     out.update(adaptation_metrics(data, followers))
     return out
+
+
+def reading_metrics(t: np.ndarray, E: np.ndarray, integration: str) -> dict[str, float]:
+    """ITSE/ITAE under the other readings of the paper's formula: summed over the samples
+    without dt (``_sum``: [m² s], [m s]) and with the sum over followers and axes inside the
+    square / absolute value (``_literal``: ∫ t (Σ e)² dt, ∫ t |Σ e| dt). In cm they are our
+    values × 1e4 / × 1e2 (reading_table)."""
+    lit = np.sum(E, axis=(1, 2))
+    return {"ITSE_sum": float(np.sum(t * np.sum(E**2, axis=(1, 2)))),
+            "ITAE_sum": float(np.sum(t * np.sum(np.abs(E), axis=(1, 2)))),
+            "ITSE_literal": integrate(t * lit**2, t, integration),
+            "ITAE_literal": integrate(t * np.abs(lit), t, integration)}
 
 
 def adaptation_metrics(data: RunData, followers: tuple[str, ...]) -> dict[str, float]:

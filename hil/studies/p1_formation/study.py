@@ -15,9 +15,11 @@ from hil.control.expr import compile_expression
 from hil.control.formation_p1 import ANFFCParams, NFCParams, head_point_m
 from hil.studies.base import AgentLogic, Check, RunData, RunResult, RunSpec, Setup, Study
 from hil.studies.p1_formation.agents import CaseSpec, FollowerAgent, LeaderAgent
-from hil.studies.p1_formation.config import P1Config, P1Robot, Topology
+from hil.studies.p1_formation.config import CONTROLLERS, P1Config, P1Robot, Topology
 from hil.studies.p1_formation.conformance import eq21_residual_m_s
+from hil.studies.p1_formation.gains import GainMap, compute_gain_map, gain_map_check, gain_map_plot
 from hil.studies.p1_formation.plots import formation_plots
+from hil.studies.p1_formation.readings import reading_check
 from hil.studies.p1_formation.scoring import formation_checks, formation_errors, formation_metrics
 from sim_backends.base import World
 from sim_backends.diffdrive import DiffDrive, DiffDriveGeometry, geometry_for_model
@@ -45,6 +47,8 @@ class P1Formation(Study[P1Config]):
         self.uncertainty_amplitude_m_s = unc.amplitude_m_s if unc is not None else 0.0
         self.uncertainty_robots: tuple[str, ...] = () if unc is None else \
             tuple(unc.robots) if unc.robots is not None else tuple(setup.robots)
+        self.delta_seeds: dict[str, int] = {}
+        self.gain_map: GainMap | None = None
 
     # runs and world ----------------------------------------------------------------------
     def runs(self) -> list[RunSpec]:
@@ -62,10 +66,24 @@ class P1Formation(Study[P1Config]):
         return draw
 
     def build_world(self, run: RunSpec, rng: np.random.Generator) -> World:
-        world = World()
         # One draw from the run's generator seeds every robot's child stream (keyed by name),
-        # so δ does not depend on the order in which robots are built or stepped.
+        # so δ does not depend on the order in which robots are built or stepped. Kept per
+        # case: the gain map's direct runs replay the same δ.
         seed = int(rng.integers(0, 2**63 - 1))
+        self.delta_seeds[run.case] = seed
+        return self.world(seed)
+
+    def delta_seed(self, case: str) -> int:
+        """The δ seed ``case``'s runs used (as the runner draws it from the file's seed if no
+        run of the case was built in this process, e.g. ``hil report``)."""
+        if case not in self.delta_seeds:
+            rng = np.random.default_rng([self.setup.seed, zlib.crc32(case.encode())])
+            return int(rng.integers(0, 2**63 - 1))
+        return self.delta_seeds[case]
+
+    def world(self, seed: int) -> World:
+        """The four plants at their initial head points, δ streams from ``seed``."""
+        world = World()
         for name, spec in self.setup.robots.items():
             dist = None
             if self.uncertainty_amplitude_m_s > 0 and name in self.uncertainty_robots:
@@ -86,9 +104,12 @@ class P1Formation(Study[P1Config]):
 
     # agents ------------------------------------------------------------------------------
     def agents(self, run: RunSpec) -> list[AgentLogic]:
+        return self.agents_with(run, self.controllers[run.controller])
+
+    def agents_with(self, run: RunSpec, params: object) -> list[AgentLogic]:
+        """``run``'s agents under ``params`` (a controller entry's, or a gain map variant)."""
         topo = self.topology
         case = self.cases[run.case]
-        params = self.controllers[run.controller]
         options = self.config.agents
         out: list[AgentLogic] = [LeaderAgent(topo.leader, case, self.geometry[topo.leader],
                                              options)]
@@ -141,10 +162,23 @@ class P1Formation(Study[P1Config]):
         return self.config.paper.values(run.case, run.controller)
 
     def checks(self, results: list[RunResult]) -> list[Check]:
-        return formation_checks(results, list(self.cases), self.config.paper,
-                                self.config.metrics)
+        cases = list(self.cases)
+        out = formation_checks(results, cases, self.config.paper, self.config.metrics)
+        reading = reading_check(results, cases, self.config.paper)
+        if reading is not None:
+            out.append(reading)
+        ran = {(r.spec.case, r.spec.controller) for r in results}
+        if all((c, k) in ran for c in cases for k in CONTROLLERS):
+            self.gain_map = compute_gain_map(self, cases)
+            out.append(gain_map_check(self.gain_map, results))
+        return out
 
     def plots(self, data: list[RunData], folder: Path) -> list[Path]:
-        return formation_plots(data, folder, self.topology, self._errors,
-                               self.config.plots.snapshots_s)
+        paths = formation_plots(data, folder, self.topology, self._errors,
+                                self.config.plots.snapshots_s)
+        # the map is the whole experiment's: drawn with the figures of all its cases
+        if self.gain_map is not None and \
+                set(self.gain_map.cases) <= {d.spec.case for d in data}:
+            paths.append(gain_map_plot(self.gain_map, folder))
+        return paths
 

@@ -7,7 +7,8 @@
   bus link delivers them (``bus.links.default.update_s`` = the thesis' Δt, held in between).
   With ``recompute: on_update`` the follower recomputes its command only when a new leader
   sample (a new leader tick) arrives and holds it otherwise; ``every_tick`` recomputes each
-  period from the held sample. The received leader tick is recorded as ``leader_tick``.
+  period from the held sample. The received leader tick is recorded as ``leader_tick``, the
+  leader data the command used as ``leader_x_m`` … ``leader_heading_rad``.
 """
 
 from __future__ import annotations
@@ -86,6 +87,14 @@ class FollowerAgent(AgentLogic):
         self.last_leader_tick: float | None = None
         self.held: dict[str, float] | None = None
 
+    @staticmethod
+    def leader_data(t_s: float, lead: State) -> dict[str, float]:
+        """The leader quantities the command is computed from, recorded with it (the check
+        that they stay the delivered sample's between updates reads them)."""
+        return {"leader_x_m": float(lead["x_m"]), "leader_y_m": float(lead["y_m"]),
+                "leader_vx_m_s": float(lead["vx_m_s"]), "leader_vy_m_s": float(lead["vy_m_s"]),
+                "leader_heading_rad": float(lead.get("heading_rad", 0.0))}
+
     def command(self, t_s: float, states: Mapping[str, State],
                 aux: Mapping[str, Mapping[str, float]]) -> dict[str, float]:
         own = states[self.robot]
@@ -96,14 +105,15 @@ class FollowerAgent(AgentLogic):
         tick = float(lead.get("tick", -1))
         fresh = tick != self.last_leader_tick
         if self.held is None or fresh or self.recompute == "every_tick":
+            used = self.leader_data(t_s, lead)
             c = formation_command(self.fis, (float(own["x_m"]), float(own["y_m"])),
-                                  (float(lead["x_m"]), float(lead["y_m"])),
-                                  (float(lead["vx_m_s"]), float(lead["vy_m_s"])),
-                                  float(lead.get("heading_rad", 0.0)), guard=self.guard,
+                                  (used["leader_x_m"], used["leader_y_m"]),
+                                  (used["leader_vx_m_s"], used["leader_vy_m_s"]),
+                                  used["leader_heading_rad"], guard=self.guard,
                                   velocity_fis=self.velocity_fis)
             self.held = {"vx_cmd_m_s": c.vx_m_s, "vy_cmd_m_s": c.vy_m_s, "e_dr_m": c.e_dr_m,
                          "e_cr_m": c.e_cr_m, "v_fdr_m_s": c.v_fdr_m_s,
                          "v_fcr_m_s": c.v_fcr_m_s, "v_fcr_lim_m_s": c.v_fcr_limited_m_s,
-                         "guard_scale": c.guard_scale}
+                         "guard_scale": c.guard_scale, **used}
         self.last_leader_tick = tick
         return dict(self.held, leader_tick=tick, updated=1.0 if fresh else 0.0)

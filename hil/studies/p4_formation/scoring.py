@@ -74,6 +74,45 @@ def command_metrics(cmd: Mapping[str, np.ndarray], f: str, period_s: float) -> d
     return out
 
 
+LEADER_DATA = ("leader_x_m", "leader_y_m", "leader_vx_m_s", "leader_vy_m_s",
+               "leader_heading_rad")
+#: the recorded leader state a used value is compared with (heading may be absent: 0)
+_STATE_OF = {"leader_x_m": "x_m", "leader_y_m": "y_m", "leader_vx_m_s": "vx_m_s",
+             "leader_vy_m_s": "vy_m_s", "leader_heading_rad": "heading_rad"}
+
+
+def hold_metrics(cmd: Mapping[str, np.ndarray], lead: Mapping[str, np.ndarray], f: str,
+                 period_s: float) -> dict[str, float]:
+    """Follower ``f``'s update instants as it saw them (a new ``leader_tick``) and whether the
+    leader data its commands used stayed the delivered sample in between: the sd of the
+    intervals [s] and the rows whose used data moved without an update or is not the
+    leader's recorded state at the used tick (NaN when the data used was not recorded)."""
+    if "leader_tick" not in cmd or len(cmd["leader_tick"]) == 0:
+        return {}
+    lt = np.asarray(cmd["leader_tick"], dtype=float)
+    changes = np.flatnonzero(np.diff(lt) != 0)   # the intervals of command_metrics' mean
+    out: dict[str, float] = {f"{f}_update_intervals": float(max(len(changes) - 1, 0))}
+    if len(changes) > 2:
+        out[f"{f}_update_interval_sd_s"] = float(np.std(np.diff(changes), ddof=1) * period_s)
+    ok = lt >= 0   # -1: nothing delivered yet
+    lt = lt[ok]
+    if not all(k in cmd for k in LEADER_DATA):
+        out[f"{f}_hold_violations"] = math.nan
+        return out
+    used = np.stack([np.asarray(cmd[k], dtype=float)[ok] for k in LEADER_DATA], axis=1)
+    moved = np.any(np.diff(used, axis=0) != 0, axis=1) & (np.diff(lt) == 0)
+    ticks = np.asarray(lead["tick"], dtype=float)
+    rows = np.minimum(np.searchsorted(ticks, lt), len(ticks) - 1)
+    sent = np.stack([np.asarray(lead[_STATE_OF[k]], dtype=float)[rows]
+                     if _STATE_OF[k] in lead else np.zeros(len(lt)) for k in LEADER_DATA],
+                    axis=1)
+    other = (ticks[rows] != lt) | np.any(
+        np.abs(used - sent) > 1e-9 * np.maximum(1.0, np.abs(sent)), axis=1)
+    other[1:] |= moved
+    out[f"{f}_hold_violations"] = float(np.sum(other))
+    return out
+
+
 def _settled_at(t: np.ndarray, pct: np.ndarray, max_pct: float) -> float:
     """The first instant after which ``pct`` stays below ``max_pct`` (inf: never)."""
     bad = np.flatnonzero(~(pct < max_pct))
@@ -122,6 +161,7 @@ def formation_metrics(data: RunData, leader: str, followers: Mapping[str, Desire
         out["leader_path_error_max_m"] = float(np.max(dev))
     for f in followers:
         out.update(command_metrics(data.commands.get(f, {}), f, period_s))
+        out.update(hold_metrics(data.commands.get(f, {}), lead, f, period_s))
     return out
 
 
@@ -264,3 +304,46 @@ def negative_speed_check(results: list[RunResult], followers: Mapping[str, Desir
                       f"{acted:g} guarded ticks, final worst {pct:.3g} %")
     return Check(f"negative control {controller}: |V_F| exceeds V_max without the Velocity FIS",
                  bool(runs) and over, ", ".join(detail))
+
+
+def seen_interval_sd_s(update_s: float, update_std_s: float, period_s: float) -> float:
+    """The sd of the update intervals a follower sees: instants N(update_s, update_std_s)
+    apart are taken at the next tick, which adds two independent uniform [0, T) roundings
+    (variance T²/6) once σ > 0; with σ = 0 every interval is update_s (a whole number of T)."""
+    if update_std_s <= 0:
+        return 0.0
+    return math.sqrt(update_std_s**2 + period_s**2 / 6.0)
+
+
+def hold_check(results: list[RunResult], followers: Mapping[str, Desired],
+               links: Mapping[str, tuple[float, float]], period_s: float) -> Check | None:
+    """Claim (thesis §4.2.3): a follower gets the leader's data only at update instants spaced
+    N(μ, σ) (``links``: follower → the leader link's μ, σ [s]) and holds it in between. Per
+    run and follower the seen intervals' mean and sd within 4 standard errors (+ the rounding
+    of the two ends) of μ and ``seen_interval_sd_s``, and no row whose used leader data
+    moved without an update or is not the leader's recorded state at the tick it names.
+    None when no link has update instants."""
+    links = {f: v for f, v in links.items() if v[0] > 0}
+    if not links:
+        return None
+    ok, detail = bool(results), []
+    for r in results:
+        for f, (mu, sigma) in links.items():
+            n = r.metrics.get(f"{f}_update_intervals", 0.0)
+            mean = r.metrics.get(f"{f}_update_interval_mean_s", math.nan)
+            sd = r.metrics.get(f"{f}_update_interval_sd_s", math.nan)
+            bad = r.metrics.get(f"{f}_hold_violations", math.nan)
+            want = seen_interval_sd_s(mu, sigma, period_s)
+            tol_mean = 4 * want / math.sqrt(max(n, 1)) + 2 * period_s / max(n, 1) + 1e-9
+            tol_sd = 4 * want / math.sqrt(max(2 * (n - 1), 1)) + 1e-9
+            good = (n >= 3 and abs(mean - mu) <= tol_mean and abs(sd - want) <= tol_sd
+                    and bad == 0)
+            ok = ok and good
+            detail.append(f"{r.spec.label} {f}: {n:g} intervals, mean {mean:.3f} s (want "
+                          f"{mu:g} ± {tol_mean:.2g}), sd {sd:.3f} s (want {want:.3f} ± "
+                          f"{tol_sd:.2g}), {bad:g} rows not held")
+    mus = sorted({v for v in links.values()})
+    spec = ", ".join(f"~ N({mu:g}, {sigma:g}) s" if sigma > 0 else f"= {mu:g} s"
+                     for mu, sigma in mus)
+    return Check(f"followers take the leader's data at update instants Δt {spec} and hold "
+                 "it in between", ok, "; ".join(detail))

@@ -27,6 +27,7 @@ from hil.studies.p4_formation.scoring import (
     dr_lag_check,
     formation_metrics,
     guard_check,
+    hold_check,
     invariance_checks,
     negative_speed_check,
     settle_order_check,
@@ -167,7 +168,10 @@ class P4Formation(Study[P4FormationConfig]):
         for k, spec in ctrl.items():
             if spec.negative_control and k in ran:
                 out.append(negative_speed_check(results, self.followers, k, self._v_max))
-        return out
+        links = {f: (self.setup.link(self.leader, f).update_s,
+                     self.setup.link(self.leader, f).update_std_s) for f in self.followers}
+        held = hold_check(results, self.followers, links, self.setup.period_s)
+        return out if held is None else [*out, held]
 
     def _v_max(self, case: str) -> float:
         return self.tunings[self.cases[case].tuning].v_max_m_s
