@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hil.errors import HilError
-from hil.experiment import load_experiment
-from hil.foxglove_channels import DEFAULT_LIVE, parse_live, stop_live_servers
-from hil.html_report import write_index, write_report
-from hil.report import format_report, make_plots, regenerate
-from hil.runner import Runner, RunOptions
+from hil.foxglove_channels import DEFAULT_LIVE
+from hil.run_many import Done, Job, exit_code, run_experiment, run_pool, study_of
+
+if TYPE_CHECKING:
+    from hil.experiment import Experiment
 
 
 def register(sub: Any) -> None:
@@ -36,6 +37,11 @@ def register(sub: Any) -> None:
     run.add_argument("--realtime", action="store_true",
                      help="pace the simulated backend by the wall clock, as the lab runs")
     run.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    run.add_argument("--jobs", type=_jobs_arg, metavar="N",
+                     help="experiments run at once, each in its own process (default: the "
+                          "CPU count on the simulated backend; 1 with --realtime, and the only "
+                          "choice with --backend hardware or --live); their reports are "
+                          "printed in the order given, their metrics are those of --jobs 1")
     run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                      help="progress bar (default: only on a terminal)")
     run.add_argument("--live", nargs="?", const=DEFAULT_LIVE, metavar="HOST:PORT",
@@ -55,14 +61,6 @@ def register(sub: Any) -> None:
     rep.set_defaults(func=_report)
 
 
-def _exit_code(summary: dict[str, Any]) -> int:
-    if summary["status"] == "interrupted":
-        return 130
-    if summary["status"] != "completed":
-        return 1
-    return 0 if all(c["passed"] for c in summary["checks"]) else 1
-
-
 def _seed(text: str) -> int:
     try:
         value = int(text)
@@ -73,7 +71,34 @@ def _seed(text: str) -> int:
     return value
 
 
+def _jobs_arg(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: at least 1 experiment at a time")
+    return value
+
+
+def _n_workers(args: argparse.Namespace, n_experiments: int) -> int:
+    """How many experiments run at once: one lab's robots, or one live server, take one."""
+    shared = "--backend hardware" if args.backend == "hardware" else \
+        "--live" if args.live is not None else None
+    if args.jobs is None:
+        wanted = 1 if shared or args.realtime else os.cpu_count() or 1
+    elif args.jobs > 1 and shared:
+        raise HilError(f"--jobs {args.jobs}: {shared} runs one experiment at a time (its "
+                       "robots or its live server are shared by them)")
+    else:
+        wanted = args.jobs
+    return min(wanted, n_experiments)
+
+
 def _run(args: argparse.Namespace) -> int:
+    from hil.experiment import load_experiment
+    from hil.foxglove_channels import parse_live, stop_live_servers
+
     experiments = [load_experiment(path) for path in args.experiments]  # all valid, or none run
     seen: dict[str, Path] = {}
     for exp, path in zip(experiments, args.experiments, strict=True):
@@ -83,39 +108,49 @@ def _run(args: argparse.Namespace) -> int:
         seen[exp.name] = path
     if args.live is not None:
         parse_live(args.live)  # a bad address is bad input before anything runs
+    n_workers = _n_workers(args, len(experiments))
     try:
-        return _run_all(args, experiments)
+        return _run_all(args, experiments, n_workers)
     finally:
         stop_live_servers()
 
 
-def _run_all(args: argparse.Namespace, experiments: list[Any]) -> int:
+def _job(args: argparse.Namespace, exp: Experiment, n_experiments: int, n_workers: int) -> Job:
+    if args.out is None:
+        out = Path("results") / exp.name
+    else:
+        out = args.out / exp.name if n_experiments > 1 else args.out
+    # several processes' bars on one terminal garble each other: none unless asked for
+    progress = args.progress if n_workers == 1 or args.progress is not None else False
+    return Job(path=exp.path, out=out, study=study_of(exp), backend=args.backend,
+               seed=args.seed, realtime=args.realtime, lab=args.lab, progress=progress,
+               overwrite=args.overwrite, live=args.live, plots=not args.no_plots)
+
+
+def _run_all(args: argparse.Namespace, experiments: list[Experiment], n_workers: int) -> int:
+    jobs = [_job(args, exp, len(experiments), n_workers) for exp in experiments]
     codes, pages = [], []
-    for exp in experiments:
-        if args.out is None:
-            out = Path("results") / exp.name
-        else:
-            out = args.out / exp.name if len(experiments) > 1 else args.out
-        runner = Runner(exp, RunOptions(backend=args.backend, out=out, seed=args.seed,
-                                        realtime=args.realtime, lab=args.lab,
-                                        progress=args.progress, overwrite=args.overwrite,
-                                        live=args.live))
-        summary = runner.run()
-        print(format_report(summary))
-        if not args.no_plots:
-            plots = make_plots(exp, out, summary)
-            if plots:
-                print(f"\nplots: {', '.join(str(p) for p in plots)}")
-        print(f"report: {write_report(out, summary)}")
-        pages.append((out, summary))
-        print(f"results: {out}/ (summary.json, report.html, <case>-<controller>/states.csv, "
-              "commands.csv, events.csv, recording.mcap)\n")
-        codes.append(_exit_code(summary))
-        if codes[-1] == 130:
-            break
+    if n_workers == 1:
+        for job, exp in zip(jobs, experiments, strict=True):
+            done = run_experiment(job, exp, print)
+            pages.append((job.out, done.summary))
+            codes.append(done.code)
+            if done.code == 130:
+                break
+    else:
+        def report(i: int, done: Done | None) -> None:
+            if done is not None:
+                print(done.text, flush=True)
+                pages.append((jobs[i].out, done.summary))
+                codes.append(done.code)
+
+        if run_pool(jobs, n_workers, report):
+            codes.append(130)  # signalled: what did not run is not a success
     if len(experiments) > 1:
+        from hil.html_report import write_index
+
         print(f"index: {write_index(args.out or Path('results'), pages)}")
-    return max(codes)
+    return max(codes, default=130)  # none ran: the command was stopped first
 
 
 def _experiment_folders(folder: Path) -> list[Path]:
@@ -131,6 +166,9 @@ def _experiment_folders(folder: Path) -> list[Path]:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from hil.html_report import write_index, write_report
+    from hil.report import format_report, regenerate
+
     folders = _experiment_folders(args.folder)
     codes, pages = [], []
     for folder in folders:
@@ -140,7 +178,7 @@ def _report(args: argparse.Namespace) -> int:
             print(f"\nplots: {', '.join(str(p) for p in plots)}")
         print(f"report: {write_report(folder, summary)}\n")
         pages.append((folder, summary))
-        codes.append(_exit_code(summary))
+        codes.append(exit_code(summary))
     if folders != [args.folder]:
         print(f"index: {write_index(args.folder, pages)}")
     return max(codes)
