@@ -49,6 +49,19 @@ def register(sub: Any) -> None:
                           "arena, camera, events, states, commands (default "
                           f"{DEFAULT_LIVE}; give a lab host's address to serve beyond this "
                           "machine; port 0: any free port, printed)")
+    run.add_argument("--agents", choices=("inline", "process", "external"), default="inline",
+                     help="where the robots' agents run: in this process (default), one `hil "
+                          "agent` process per robot started here (process), or started by hand "
+                          "on any host: `hil agent --run RUN_ID --robot NAME` (external)")
+    run.add_argument("--agent-processes", type=_positive_int, metavar="P",
+                     help="with --agents process: share the robots among P processes")
+    run.add_argument("--join-timeout", type=_positive_float, metavar="S",
+                     help="how long agent processes may take to join [s] (default 30, or 300 "
+                          "with --agents external)")
+    run.add_argument("--bus-watch", choices=("off", "logins", "acl"), default="logins",
+                     help="which refusals of the run's router become events: sessions turned "
+                          "away (logins, default: no cost per sample), also puts its ACL drops "
+                          "(acl: zenoh then traces every message, a cost per sample), or none")
     run.set_defaults(func=_run)
 
     rep = sub.add_parser("report", help="recompute metrics, checks and plots of a result folder",
@@ -59,6 +72,26 @@ def register(sub: Any) -> None:
     rep.add_argument("folder", type=Path, help="an experiment's result folder, or a folder of "
                                                "them")
     rep.set_defaults(func=_report)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} is not >= 1")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not 0 < value < 1e6:
+        raise argparse.ArgumentTypeError(f"{value} is not in (0, 1e6)")
+    return value
 
 
 def _seed(text: str) -> int:
@@ -124,7 +157,9 @@ def _job(args: argparse.Namespace, exp: Experiment, n_experiments: int, n_worker
     progress = args.progress if n_workers == 1 or args.progress is not None else False
     return Job(path=exp.path, out=out, study=study_of(exp), backend=args.backend,
                seed=args.seed, realtime=args.realtime, lab=args.lab, progress=progress,
-               overwrite=args.overwrite, live=args.live, plots=not args.no_plots)
+               overwrite=args.overwrite, live=args.live, plots=not args.no_plots,
+               agents=args.agents, agent_processes=args.agent_processes,
+               join_timeout_s=args.join_timeout, bus_watch=args.bus_watch)
 
 
 def _run_all(args: argparse.Namespace, experiments: list[Experiment], n_workers: int) -> int:

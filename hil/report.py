@@ -88,10 +88,12 @@ def format_verifier(summary: dict[str, Any]) -> str:
                            ("robot_periods_outside_geofence", "outside geofence"),
                            ("stale_pose_periods", "stale poses"),
                            ("deadline_misses", "deadline misses"),
-                           ("safety_stops", "safety stops")):
+                           ("safety_stops", "safety stops"), ("agents_lost", "agents lost"),
+                           ("agent_missed_ticks", "agent missed ticks")):
             if v.get(key):
                 items.append(f"{label} {v[key]}")
-        for key, label in (("safety_interventions", "safety"), ("link_faults", "link")):
+        for key, label in (("safety_interventions", "safety"), ("link_faults", "link"),
+                           ("bus_refusals", "bus refused")):
             if v.get(key):
                 items.append(f"{label} " + ", ".join(f"{k} {n}" for k, n in v[key].items()))
         lines.append(f"  {run['case']}-{run['controller']}: " + "; ".join(items))

@@ -48,6 +48,10 @@ class Job:
     overwrite: bool = False
     live: str | None = None
     plots: bool = True
+    agents: str = "inline"
+    agent_processes: int | None = None
+    join_timeout_s: float | None = None
+    bus_watch: str = "logins"
 
 
 @dataclass
@@ -93,7 +97,10 @@ def run_experiment(job: Job, exp: Experiment, emit: Callable[[str], None]) -> Do
 
     runner = Runner(exp, RunOptions(backend=job.backend, out=job.out, seed=job.seed,
                                     realtime=job.realtime, lab=job.lab, progress=job.progress,
-                                    overwrite=job.overwrite, live=job.live))
+                                    overwrite=job.overwrite, live=job.live,
+                                    agents=job.agents, agent_processes=job.agent_processes,
+                                    join_timeout_s=job.join_timeout_s,
+                                    bus_watch=job.bus_watch))
     _current = runner
     if _stop.is_set():  # signalled while it was being made: it stops at its first tick
         runner.interrupt.set(_stop_cause or "the stop of the command")

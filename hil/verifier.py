@@ -21,7 +21,7 @@ from hil.studies.base import RunData
 
 #: Event kinds the runner itself writes (everything else in events.csv came from a device).
 _RUNNER_EVENTS = {"deadline_miss", "late_state", "interrupted", "stop", "safety_stop", "error",
-                  "clamp"}
+                  "clamp", "agent_lost", "agent_missed_tick", "agent_clock"}
 
 
 def _events(folder: Path) -> list[dict[str, str]]:
@@ -80,6 +80,9 @@ def verify(data: RunData, limits: SafetySection) -> dict[str, Any]:
         "stale_pose_periods": stale,
         "deadline_misses": kinds.get("deadline_miss", 0),
         "late_states": kinds.get("late_state", 0),
+        "agents_lost": kinds.get("agent_lost", 0),
+        "agent_missed_ticks": kinds.get("agent_missed_tick", 0),
+        "bus_refusals": {k: n for k, n in sorted(kinds.items()) if k.startswith("bus_")},
         "link_faults": {k: n for k, n in sorted(kinds.items())
-                        if k not in _RUNNER_EVENTS and not k.startswith("safety_")},
+                        if k not in _RUNNER_EVENTS and not k.startswith(("safety_", "bus_"))},
     }

@@ -80,6 +80,7 @@ def test_a_killed_agent_process_is_detected_through_liveliness(follow_yaml, tmp_
     after = [r for r in rows if int(r["tick"]) > 6]
     assert after and all(r["agent_dead"] == "1.0" and
                          float(r["applied_wheel_left_rad_s"]) == 0.0 for r in after)
+    assert summary["runs"][0]["verifier"]["agents_lost"] == 1
     # every answer carried its Zenoh timestamp: the offsets observed are in the summary
     clocks = summary["runs"][0]["agents"]
     assert clocks["L"]["answers"] == 20 and clocks["F"]["answers"] == 6  # ticks 0-5
@@ -233,3 +234,24 @@ def _alive(pid: int) -> bool:
             return fh.read().split(") ", 1)[1][0] != "Z"
     except OSError:
         return False
+
+
+def test_hil_run_agents_process_from_the_command_line(tmp_path, capsys):
+    """``hil run --agents process --agent-processes 1``: one process runs both robots of the
+    template experiment; the report equals the inline one."""
+    from hil.cli import main
+
+    path = str(ROOT / "experiments" / "example_follow.yaml")
+    assert main(["run", path, "--out", str(tmp_path / "i"), "--no-plots"]) == 0
+    inline = capsys.readouterr().out
+    assert main(["run", path, "--out", str(tmp_path / "p"), "--no-plots", "--agents",
+                 "process", "--agent-processes", "1"]) == 0
+    proc = capsys.readouterr().out
+    logs = sorted(p.name for p in (tmp_path / "p").glob("*/agent_*.log"))
+    assert len(logs) == 2 and all("_" in name[len("agent_"):] for name in logs)  # 2 robots each
+    assert _table_lines(proc) == _table_lines(inline)
+
+
+def _table_lines(text: str) -> list[str]:
+    return [ln for ln in text.splitlines() if ln.startswith(("  ", "|")) and "wall" not in ln
+            and "results" not in ln]

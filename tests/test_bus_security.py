@@ -80,6 +80,7 @@ def test_injection_of_the_issue_reaches_nothing(follow_yaml, tmp_path):
     assert refused and all(int(e["tick"]) >= 3 for e in refused)
     assert "127.0.0.1" in refused[0]["detail"]
     assert not [e for e in _rows(a / "events.csv") if e["kind"].startswith("bus_")]
+    assert attacked["runs"][0]["verifier"]["bus_refusals"]["bus_auth_refused"] == len(refused)
 
 
 @pytest.fixture
