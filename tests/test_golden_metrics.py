@@ -7,9 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -26,37 +23,20 @@ def _same(a: float | None, b: float | None) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
 
 
-@pytest.fixture(scope="module")
-def summaries(tmp_path_factory):
-    out = tmp_path_factory.mktemp("golden")
-    files = main_command_experiments()
-
-    def run(path: str) -> subprocess.CompletedProcess[str]:
-        # one experiment per command: its folder is --out itself
-        return subprocess.run([sys.executable, "-m", "hil.cli", "run", str(ROOT / path),
-                               "--backend", "sim", "--no-plots", "--out",
-                               str(out / Path(path).stem)],
-                              capture_output=True, text=True, timeout=900, cwd=ROOT)
-
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        procs = list(pool.map(run, files))
-    for path, proc in zip(files, procs, strict=True):
-        # exit 1 exactly when a stored check is a failing one (an honest failure kept)
-        want = 0 if all(GOLDEN[Path(path).stem]["checks"].values()) else 1
-        assert proc.returncode == want, f"{path}: {proc.stderr[-2000:]}"
-    return {d.name: json.loads((d / "summary.json").read_text())
-            for d in out.iterdir() if (d / "summary.json").exists()}
-
-
 def test_main_command_is_the_stored_set():
     names = {Path(p).stem for p in main_command_experiments()}
     assert names == set(GOLDEN)
 
 
 @pytest.mark.parametrize("experiment", sorted(GOLDEN))
-def test_metrics_unchanged(summaries, experiment):
+def test_metrics_unchanged(main_run, experiment):
+    """Each experiment run by itself, as the main command runs it (tests/conftest.py:
+    ``main_run``, shared with the other tests that read a main-command run)."""
     want = GOLDEN[experiment]
-    got = summaries[experiment]
+    run = main_run(experiment)
+    # exit 1 exactly when a stored check is a failing one (an honest failure kept)
+    assert run.returncode == (0 if all(want["checks"].values()) else 1), run.stderr[-2000:]
+    got = run.summary
     assert got["status"] == want["status"]
     runs = {f'{r["case"]}-{r["controller"]}': r["metrics"] for r in got["runs"]}
     assert set(runs) == set(want["runs"])

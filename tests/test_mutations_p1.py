@@ -27,7 +27,9 @@ _robust = law.robust_term
 _error = law.formation_error_m
 
 
-def _file(tmp_path: Path, *edits: tuple[str, str]) -> Path:
+def _file(tmp_path: Path, *edits: tuple[str, str], case: str | None = None) -> Path:
+    """The mutant's file; with ``case``, that case alone (its runs and checks are those of the
+    full file: each case's runs are seeded by the case's name)."""
     text = EXP.read_text()
     start = text.index("  ANFFC_fixed:")
     text = text[:start] + text[text.index("\n\n", start) + 1:]
@@ -37,6 +39,13 @@ def _file(tmp_path: Path, *edits: tuple[str, str]) -> Path:
     for old, new in edits:
         assert old in text, old
         text = text.replace(old, new)
+    for other in sorted({"C1", "C2"} - {case}) if case else []:
+        start = text.index(f"\n  {other}:\n    description:")     # the case, then its paper rows
+        text = text[:start] + text[text.index("\n", text.index("leader_velocity:", start)):]
+        rows = [line for line in text.splitlines(keepends=True)
+                if not line.startswith(f"    {other}: {{CA: {{ITSE:")]
+        assert len(rows) == text.count("\n") - 2, other             # table2 and table3
+        text = "".join(rows)
     path = tmp_path / "p1_mutant.yaml"
     path.write_text(text)
     return path
@@ -137,6 +146,7 @@ def test_mutation_fails_a_check(name, baseline, tmp_path, monkeypatch):
     patch, edit, expected = MUTATIONS[name]
     if patch is not None:
         monkeypatch.setattr(*patch)
-    path = _file(tmp_path, *([edit] if edit else []))
+    # only the case of the check that must fail is run (half the runs; the baseline has both)
+    path = _file(tmp_path, *([edit] if edit else []), case=expected.split(":")[0])
     newly = _failed(path, tmp_path / "out") - baseline
     assert expected in newly, f"{name}: newly failed {sorted(newly)}"

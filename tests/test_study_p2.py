@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.cli import main
 from hil.experiment import load_experiment
 from hil.runner import Runner, RunOptions
 from hil.studies.base import RunSpec
@@ -249,12 +248,26 @@ def _commands(folder: Path, robot: str) -> list[dict[str, str]]:
         return [r for r in csv.DictReader(fh) if r["robot"] == robot and r.get("stop") != "1.0"]
 
 
+def _undelayed(text: str) -> str:
+    """The file with τ = 0, and only the runs the τ = 0 side is read for: both cases under
+    delayed_consensus (no uncoupled control, no biased runs)."""
+    start = text.index("  uncoupled:")                     # the negative control's entry
+    text = text[:start] + text[text.index("\n\n", start) + 1:]
+    start = text.index("disturbance:\n")
+    text = text[:start] + text[text.index("\n\n", start) + 2:]
+    assert "default: {delay_s: 1.0}" in text
+    return text.replace("default: {delay_s: 1.0}", "default: {delay_s: 0.0}")
+
+
 @pytest.fixture(scope="module")
 def delayed_and_undelayed(tmp_path_factory):
     base = tmp_path_factory.mktemp("p2")
     zero = base / "p2_no_delay.yaml"
-    zero.write_text(EXP3.read_text().replace("default: {delay_s: 1.0}", "default: {delay_s: 0.0}"))
-    return base, _run(EXP3, base / "tau1"), _run(zero, base / "tau0")
+    zero.write_text(_undelayed(EXP3.read_text()))
+    tau0 = _run(zero, base / "tau0")
+    assert [(r["case"], r["controller"]) for r in tau0["runs"]] == [
+        ("closed_chain", "delayed_consensus"), ("open_chain", "delayed_consensus")]
+    return base, _run(EXP3, base / "tau1"), tau0
 
 
 def test_neighbour_tick_seen_is_k_minus_tau(delayed_and_undelayed):
@@ -302,38 +315,38 @@ def test_every_case_converges_above_the_safety_distance(delayed_and_undelayed):
 
 # end to end -------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def cli_runs(tmp_path_factory):
-    base = tmp_path_factory.mktemp("p2cli")
-    codes = {name: main(["run", str(path), "--backend", "sim", "--out", str(base / name),
-                         "--no-progress"])
-             for name, path in (("three", EXP3), ("four", EXP4))}
-    return base, codes
+def cli_runs(main_run):
+    """Both files through ``hil run --backend sim``, as the README's main command runs them
+    (tests/conftest.py: ``main_run``, the runs test_golden_metrics.py also reads)."""
+    runs = {"three": main_run(EXP3.stem), "four": main_run(EXP4.stem)}
+    return ({name: r.folder for name, r in runs.items()},
+            {name: r.returncode for name, r in runs.items()})
 
 
 def test_cli_runs_both_files_and_every_check_passes(cli_runs):
-    base, codes = cli_runs
+    folders, codes = cli_runs
     # the 4-robot open chain fails the agreement check (its coupling increases the disagreement
     # a per-robot bias leaves: ratio 1.27); every other check of both files passes
     assert codes["three"] == 0
-    failed = [c["name"] for c in json.loads((base / "four" / "summary.json").read_text())
+    failed = [c["name"] for c in json.loads((folders["four"] / "summary.json").read_text())
               ["checks"] if not c["passed"]]
     assert failed == ["open_chain: the error states agree under a per-robot bias (coupling)"]
     for name, cases in (("three", {"closed_chain", "open_chain"}),
                         ("four", {"full_closed_chain", "closed_chain", "open_chain"})):
-        summary = json.loads((base / name / "summary.json").read_text())
+        summary = json.loads((folders[name] / "summary.json").read_text())
         assert summary["status"] == "completed"
         assert {r["case"] for r in summary["runs"]} == cases | {c + "+bias" for c in cases}
         assert all(c["passed"] for c in summary["checks"] if "open_chain: the error states agree"
                    not in c["name"] or name == "three"), summary["checks"]
         names = " ".join(c["name"] for c in summary["checks"])
         assert "consensus" in names and "safety distance" in names and "collision" in names
-        assert len(list((base / name).glob("p2_*.png"))) == 4 * len(cases)
+        assert len(list(folders[name].glob("p2_*.png"))) == 4 * len(cases)
 
 
 def test_same_seed_same_tables(cli_runs, delayed_and_undelayed):
-    cli_base, _ = cli_runs
+    folders, _ = cli_runs
     run_base, _, _ = delayed_and_undelayed
     for label in ("closed_chain-delayed_consensus", "open_chain-delayed_consensus"):
         for table in ("states.csv", "commands.csv"):
-            assert (cli_base / "three" / label / table).read_bytes() == \
+            assert (folders["three"] / label / table).read_bytes() == \
                 (run_base / "tau1" / label / table).read_bytes()

@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.cli import main
 from hil.experiment import load_experiment
 from hil.runner import Runner, RunOptions
 from tests import config_variants
@@ -223,11 +222,12 @@ def test_short_runs_are_deterministic_and_rotation_invariant(short_runs):
 
 
 # end to end -------------------------------------------------------------------------------------
-def test_cli_runs_the_linear_file_and_every_check_passes(tmp_path):
-    out = tmp_path / "lin"
-    code = main(["run", str(LINEAR), "--out", str(out), "--no-progress"])
-    assert code == 0
-    summary = json.loads((out / "summary.json").read_text())
+def test_cli_runs_the_linear_file_and_every_check_passes(main_run):
+    # `hil run` of the file, as the README's main command runs it (tests/conftest.py:
+    # ``main_run``, the run test_golden_metrics.py also reads)
+    run = main_run(LINEAR.stem)
+    assert run.returncode == 0, run.stderr[-2000:]
+    summary = json.loads((run.folder / "summary.json").read_text())
     assert summary["status"] == "completed"
     assert len(summary["runs"]) == 10    # 8 cases + the negative control on 3a, 3b
     assert all(c["passed"] for c in summary["checks"]), summary["checks"]

@@ -240,10 +240,11 @@ def test_followers_command_every_key_their_device_needs(exp):
 
 # the whole loop -------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def full_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("p5")
-    code = main(["run", str(EXP), "--out", str(out), "--no-progress"])
-    return out, code
+def full_run(main_run):
+    """``hil run`` of the file, as the README's main command runs it (tests/conftest.py:
+    ``main_run``, the run test_golden_metrics.py also reads)."""
+    run = main_run(EXP.stem)
+    return run.folder, run.returncode
 
 
 def test_end_to_end_checks_pass(full_run):
@@ -278,7 +279,8 @@ def test_deterministic_short_runs(tmp_path):
                      "switch: sgn}\n")
     outs = []
     for name in ("a", "b"):
-        assert main(["run", str(short), "--out", str(tmp_path / name), "--no-progress"]) in (0, 1)
+        assert main(["run", str(short), "--out", str(tmp_path / name), "--no-progress",
+                     "--no-plots"]) in (0, 1)
         outs.append(tmp_path / name)
     for run in ("circle-sigm", "circle-sgn"):
         sa = _rows(outs[0] / run / "states.csv")
