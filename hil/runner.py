@@ -165,11 +165,15 @@ class _Tap:
             out, self.rejections = self.rejections, []
         return out
 
-    def drain(self) -> list[tuple[str, dict[str, Any], bytes]]:
+    def drain(self, upto: int | None = None) -> list[tuple[str, dict[str, Any], bytes]]:
         """Received messages (kind, decoded, the bytes as received) in a deterministic order
-        (tick, kind, robot, sequence)."""
+        (tick, kind, robot, sequence); with ``upto``, only those of ticks up to it."""
         with self._cond:
-            items, self._pending = self._pending, []
+            if upto is None:
+                items, self._pending = self._pending, []
+            else:
+                items = [m for m in self._pending if int(m[1].get("tick", -1)) <= upto]
+                self._pending = [m for m in self._pending if int(m[1].get("tick", -1)) > upto]
         items.sort(key=lambda km: (int(km[1].get("tick", -1)), KIND_ORDER.get(km[0], 9),
                                    str(km[1].get("robot", "")), int(km[1].get("seq", 0))))
         return items
@@ -638,13 +642,7 @@ class Runner:
                     self._bus_rejections(k, t, ports, tap, bus)
                     if k % stats_every == 0:
                         self._link_stats(k, t, devices, bus)
-                expected = dict(self._sent_at.get(k, {}))
-                ok = tap.wait_counts(k, expected, wait_s if lockstep else dt)
-                if not ok and lockstep:
-                    raise BusTimeoutError(f"bus: the recorder did not receive tick {k}")
-                for kind, msg, raw in tap.drain():
-                    recorder.record(kind, msg, raw)
-                recorder.flush()
+                self._record_tick(k, ticks, lockstep, wait_s, tap, recorder)
                 bar.update(1)
                 if self.on_tick is not None:
                     self.on_tick(spec, k)
@@ -661,6 +659,24 @@ class Runner:
                                 f"tick {k + 1} started late at {clock.now():.4f} s")
         finally:
             bar.close()
+
+    def _record_tick(self, k: int, ticks: int, lockstep: bool, wait_s: float, tap: _Tap,
+                     recorder: RunRecorder) -> None:
+        """Record what the tap received of a complete tick and commit the period. On the wall
+        clock that is tick ``k`` (waited for up to a period: a kill loses at most it). In
+        lockstep it is tick ``k - 1``, whose samples are in by now: no round trip to the tap
+        every tick, and every drain still holds whole ticks in their order (the same tables)."""
+        done = k if not lockstep or k == ticks else k - 1
+        for tick in (done - 1, done) if lockstep and k == ticks and k > 0 else (done,):
+            if tick < 0:
+                continue
+            ok = tap.wait_counts(tick, dict(self._sent_at.get(tick, {})),
+                                 wait_s if lockstep else self.exp.period_s)
+            if not ok and lockstep:
+                raise BusTimeoutError(f"bus: the recorder did not receive tick {tick}")
+        for kind, msg, raw in tap.drain(upto=done if lockstep else None):
+            recorder.record(kind, msg, raw)
+        recorder.flush()
 
     def _publish_states(self, k: int, t: float, reading: Mapping[str, Mapping[str, float]],
                         prev: dict[str, dict[str, float]], bus: RunBus) -> None:
