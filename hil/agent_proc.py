@@ -118,14 +118,14 @@ class AgentProcesses:
             self._join_dir = str(where)
         paths = []
         for group in self.groups:
-            path = Path(self._join_dir) / f"{'_'.join(group)}.json"
+            path = Path(self._join_dir) / f"{_name(group)}.json"
             fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
             with os.fdopen(fd, "w", encoding="utf-8") as fh:
                 json.dump(self.join_data(group, experiment, study, label, seed), fh)
             paths.append(path)
             if not spawn:
                 continue
-            log_path = self.folder / f"agent_{'_'.join(group)}.log"
+            log_path = self.folder / f"agent_{_name(group)}.log"
             log = open(log_path, "wb")  # noqa: SIM115 - the process writes it until close
             self._logs.append(log)
             proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "agent", "--join",
@@ -226,6 +226,11 @@ class AgentProcesses:
                 with contextlib.suppress(OSError):  # the run's dir, once its last run is done
                     Path(self._join_dir).parent.rmdir()
             self._join_dir = None
+
+
+def _name(group: tuple[str, ...]) -> str:
+    """A group's file name: its robot, or its first and last robots and how many."""
+    return group[0] if len(group) == 1 else f"{group[0]}..{group[-1]}+{len(group)}"
 
 
 def groups_of(robots: list[str], processes: int | None = None) -> list[tuple[str, ...]]:

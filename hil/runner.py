@@ -439,8 +439,9 @@ class Runner:
         and the agents (inline ports, or ``hil agent`` processes), joined."""
         prefix = f"hil/{self.run_id}/{spec.label}"
         process = self.opts.agents != "inline"
-        groups = groups_of([a.robot for a in agents], self.opts.agent_processes) \
-            if process else []
+        # by hand (external), one robot per process: ``hil agent --run RUN --robot NAME``
+        per = self.opts.agent_processes if self.opts.agents == "process" else None
+        groups = groups_of([a.robot for a in agents], per) if process else []
         self._watch = None
         if self.opts.bus_watch != "off":  # opened first: it outlives the router it reads
             self._watch = BusWatch(acl=self.opts.bus_watch == "acl")

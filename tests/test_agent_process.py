@@ -248,7 +248,7 @@ def test_hil_run_agents_process_from_the_command_line(tmp_path, capsys):
                  "process", "--agent-processes", "1"]) == 0
     proc = capsys.readouterr().out
     logs = sorted(p.name for p in (tmp_path / "p").glob("*/agent_*.log"))
-    assert len(logs) == 2 and all("_" in name[len("agent_"):] for name in logs)  # 2 robots each
+    assert len(logs) == 2 and all(name.endswith("+2.log") for name in logs)  # 2 robots each
     assert _table_lines(proc) == _table_lines(inline)
 
 
