@@ -44,6 +44,9 @@ CAMERA = "camera"
 DEFAULT_LIVE = "127.0.0.1:8765"
 #: the arena is sent again this often, so a viewer that joins late sees it [periods per s]
 ARENA_EVERY_S = 1.0
+#: Robots drawn per period in ``/scene`` (3-D entities, the costliest channel): a larger team's
+#: scene is drawn every ceil(N / SCENE_ROBOTS_PER_PERIOD) periods (/tf and /poses every period).
+SCENE_ROBOTS_PER_PERIOD = 50
 
 
 # -- what the scene is made of ----------------------------------------------------------------
@@ -363,7 +366,9 @@ class RunChannels:
             self.emit("/poses", fm.PosesInFrame(timestamp=stamp(t), frame_id=TABLE, poses=[
                 _pose(float(self._states[r]["x_m"]), float(self._states[r]["y_m"]),
                       0.0, float(self._states[r].get("theta_rad", 0.0))) for r in robots]), ns)
-            self.emit("/scene", self._robots(t, robots, refs), ns)
+            every = -(-len(robots) // SCENE_ROBOTS_PER_PERIOD)
+            if (self._periods - 1) % every == 0:
+                self.emit("/scene", self._robots(t, robots, refs), ns)
         if refs:
             self.emit("/references", fm.PosesInFrame(timestamp=stamp(t), frame_id=TABLE, poses=[
                 _pose(x, y, 0.0, th) for x, y, th in refs.values()]), ns)

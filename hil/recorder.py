@@ -39,19 +39,21 @@ class _Table:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.columns: list[str] = list(_FIXED)
+        self._known = set(self.columns)
         self.rows: list[dict[str, Any]] = []
         self._fh: IO[str] = path.open("w", newline="", encoding="utf-8")
         self._writer = csv.DictWriter(self._fh, fieldnames=self.columns, extrasaction="ignore")
         self._writer.writeheader()
+        self._cells = csv.writer(self._fh)  # the same dialect as DictWriter's: the same bytes
 
     def add(self, row: dict[str, Any]) -> None:
-        new = [k for k in row if k not in self.columns]
         self.rows.append(row)
-        if new:
-            self.columns.extend(new)
+        if not self._known.issuperset(row):
+            self.columns.extend(k for k in row if k not in self._known)
+            self._known.update(row)
             self._rewrite()
-        else:
-            self._writer.writerow(_fmt(row))
+        else:  # what DictWriter.writerow(_fmt(row)) writes, without its per-row generator
+            self._cells.writerow([_cell(row.get(k, "")) for k in self.columns])
 
     def _rewrite(self) -> None:
         """A new column: the whole table again, swapped in whole (a kill keeps one of the two)."""
@@ -65,6 +67,7 @@ class _Table:
         tmp.replace(self.path)
         self._fh = self.path.open("a", newline="", encoding="utf-8")
         self._writer = csv.DictWriter(self._fh, fieldnames=self.columns, extrasaction="ignore")
+        self._cells = csv.writer(self._fh)
 
     def flush(self) -> None:
         self._fh.flush()
@@ -75,7 +78,11 @@ class _Table:
 
 
 def _fmt(row: Mapping[str, Any]) -> dict[str, Any]:
-    return {k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()}
+    return {k: _cell(v) for k, v in row.items()}
+
+
+def _cell(v: Any) -> Any:
+    return repr(v) if isinstance(v, float) else v
 
 
 _MAGIC = b"\x89MCAP0\r\n"

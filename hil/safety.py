@@ -140,9 +140,12 @@ class SafetyLayer:
     counts: dict[str, dict[str, int]] = field(default_factory=dict)
     _last_v: dict[str, float] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        self._active = self.limits != SafetySection()  # once: the limits do not change
+
     @property
     def active(self) -> bool:
-        return self.limits != SafetySection()
+        return self._active
 
     def filter(self, robot: str, command: Mapping[str, float], device: Any,
                states: Mapping[str, Mapping[str, float]], dt_s: float) -> tuple[
