@@ -524,10 +524,10 @@ class RunBus:
     def __init__(self, prefix: str, endpoints: BusEndpoints | None = None, *,
                  closed: bool = True, agent_groups: Iterable[Iterable[str]] = ()) -> None:
         self.prefix = prefix.rstrip("/")
+        chosen = endpoints is None or not endpoints.listen  # a free port: retried if taken
         if endpoints is None or not endpoints.listen:
-            port = free_port()
             endpoints = replace(endpoints or BusEndpoints(),
-                                listen=[f"tcp/127.0.0.1:{port}"])
+                                listen=[f"tcp/127.0.0.1:{free_port()}"])
         self.auth: RunAuth | None = RunAuth.generate(agent_groups) if closed else None
         self._dir: str | None = None
         self._closed = False
@@ -542,10 +542,23 @@ class RunBus:
                                 auth=self.auth, identity=RUNNER)
         self.endpoints = endpoints
         try:
-            self.session = zenoh.open(zenoh_config(endpoints))
+            self.session = self._open(chosen)
         finally:
             self._remove_dictionary()  # read at open; no need to leave it on disk
         self._publishers: dict[str, Any] = {}
+
+    def _open(self, chosen: bool) -> Any:
+        """The router's session. A port this bus chose may be taken between ``free_port`` and
+        the bind (another run starting at the same moment, ``hil run --jobs``): then another."""
+        for attempt in range(5):
+            try:
+                return zenoh.open(zenoh_config(self.endpoints))
+            except zenoh.ZError as exc:
+                if not chosen or attempt == 4 or "Address already in use" not in str(exc):
+                    raise
+                self.endpoints = replace(self.endpoints,
+                                         listen=[f"tcp/127.0.0.1:{free_port()}"])
+        raise AssertionError("unreachable")
 
     def _remove_dictionary(self) -> None:
         if self._dir is not None:

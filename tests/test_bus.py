@@ -136,3 +136,23 @@ def test_random_update_times_are_seeded_and_positive():
     gaps = [y - x for x, y in zip(a, a[1:], strict=False)]
     assert all(g > 0 for g in gaps)
     assert 1.6 < sum(gaps) / len(gaps) < 2.6  # mean 2 s, quantised to the 0.1 s period
+
+
+def test_a_port_taken_between_its_choice_and_the_bind_is_chosen_again(monkeypatch):
+    """Two runs starting at once (hil run --jobs) may pick the same free port: the second
+    takes another instead of failing."""
+    import socket
+
+    import hil.bus as bus_module
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    second = bus_module.free_port()
+    ports = [taken.getsockname()[1], second]
+    monkeypatch.setattr(bus_module, "free_port", lambda: ports.pop(0))
+    try:
+        with bus_module.RunBus("hil/port-race") as b:
+            assert b.endpoints.listen == [f"tcp/127.0.0.1:{second}"]
+    finally:
+        taken.close()
