@@ -12,8 +12,15 @@ from __future__ import annotations
 
 import json
 import os
+import struct
 import sys
 from pathlib import Path
+
+_MAGIC = b"\x89MCAP0\r\n"
+_FOOTER, _DATA_END = 0x02, 0x0F
+#: DataEnd (crc 0), an empty Footer, the magic: what ends a valid MCAP file.
+_END = (struct.pack("<BQI", _DATA_END, 4, 0) + struct.pack("<BQQQI", _FOOTER, 20, 0, 0, 0)
+        + _MAGIC)
 
 
 def mark_interrupted(path: Path) -> bool:
@@ -36,11 +43,43 @@ def mark_interrupted(path: Path) -> bool:
     return True
 
 
+def repair_mcap(path: Path) -> bool:
+    """End ``path`` after its last whole record if it does not end as MCAP does; True when it
+    was cut. A period is committed with one ``pwrite`` of its records and a provisional end,
+    but a SIGKILL can cut a write of several pages short (the kernel stops between pages)."""
+    try:
+        with path.open("r+b") as fh:
+            data = fh.read()
+            if not data.startswith(_MAGIC):
+                return False
+            pos = good = len(_MAGIC)
+            while pos + 9 <= len(data):
+                opcode, length = struct.unpack_from("<BQ", data, pos)
+                end = pos + 9 + length
+                if end > len(data):
+                    break
+                if opcode == _FOOTER:
+                    if data[end:] == _MAGIC:
+                        return False  # a whole file
+                    break
+                pos = end
+                if opcode != _DATA_END:  # a cut after DataEnd gets the end written whole
+                    good = end
+            fh.seek(good)
+            fh.truncate()
+            fh.write(_END)
+    except OSError:
+        return False
+    return True
+
+
 def main() -> int:
     path = Path(sys.argv[1])
     while sys.stdin.buffer.read(4096):  # until the runner closes the pipe or dies
         pass
-    mark_interrupted(path)
+    if mark_interrupted(path):
+        for recording in sorted(path.parent.glob("*/recording.mcap")):
+            repair_mcap(recording)
     return 0
 
 
