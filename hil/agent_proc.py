@@ -93,6 +93,7 @@ class AgentProcesses:
         peer = self.bus.peer_endpoints()
         data: dict[str, Any] = {"experiment": str(experiment.resolve()), "study": list(study),
                                 "runner_pid": os.getpid(), "runner_host": socket.gethostname(),
+                                "summary": str((self.folder.parent / "summary.json").resolve()),
                                 "label": label, "seed": seed, "prefix": self.bus.prefix,
                                 "connect": peer.connect, "zenoh": peer.extra_json5,
                                 "robots": list(group), "user": None, "password": None,
@@ -264,6 +265,7 @@ def follow(run_id: str, robot: str, connect: list[str] | None = None) -> int:
     """``hil agent --run RUN --robot NAME``: serve ``robot`` in each run of ``run_id`` (one
     per case and controller) as the runner opens them, until the run is over."""
     served: set[Path] = set()
+    last: dict[str, Any] = {}
     idle_until = time.monotonic() + IDLE_S
     while time.monotonic() < idle_until:
         files = [f for f in control_file.runs_dir().glob(f"{run_id}*/*/{robot}.json")
@@ -271,16 +273,29 @@ def follow(run_id: str, robot: str, connect: list[str] | None = None) -> int:
         if files:
             path = min(files, key=lambda f: f.stat().st_mtime)
             served.add(path)
-            code = serve(read_join(path), connect)
+            last = read_join(path)
+            code = serve(last, connect)
             if code != 0:
                 return code
             idle_until = time.monotonic() + IDLE_S
-        elif served and not control_file.find(run_id):
-            return 0  # the run is over
+        elif last and _run_over(last):
+            return 0
         time.sleep(0.1)
     raise HilError(f"agent: no run {run_id} is waiting for robot {robot} (see the runner's "
                    "output for the run id)" if not served else
                    f"agent: run {run_id} opened no further run for {robot} in {IDLE_S:.0f} s")
+
+
+def _run_over(data: Mapping[str, Any]) -> bool:
+    """The whole run is over (not just one of its runs): its summary is final, or its runner
+    is gone. Between two runs the runner has no control file: that is not the end."""
+    if not control_file.alive({"pid": data.get("runner_pid", 0)}):
+        return True
+    try:
+        status = json.loads(Path(str(data.get("summary"))).read_text(encoding="utf-8"))["status"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return bool(status != "running")
 
 
 def serve(data: Mapping[str, Any], connect: list[str] | None = None) -> int:
