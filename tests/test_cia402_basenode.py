@@ -84,7 +84,7 @@ def test_basenode402_drives_the_simulated_drive(master):
 
 def test_basenode402_refused_mode_is_visible(master):
     node, drive = master
-    node.TIMEOUT_SWITCH_OP_MODE = 0.05
+    node.TIMEOUT_SWITCH_OP_MODE = 0.5  # refused at once; the margin is for a loaded machine
     node.state = "OPERATION ENABLED"
     with pytest.raises(TypeError):
         node.op_mode = "PROFILED VELOCITY"                 # not in 0x6502

@@ -105,15 +105,17 @@ def test_limits_are_written_to_the_drive_and_checked_on_the_host():
 
 def test_can_log_records_every_frame(tmp_path):
     log_path = tmp_path / "run" / "can.asc"
-    with open_device("scara+fake://?nodes=1,2", name="arm", plant=ScaraPlant(),
-                     can_log=log_path) as dev:
+    # generous timeouts: what is asserted is the log, not the drives' timing under load
+    with open_device("scara+fake://?nodes=1,2&tpdo_timeout_s=3&heartbeat_timeout_s=3",
+                     name="arm", plant=ScaraPlant(), can_log=log_path) as dev:
         for _ in range(3):
             dev.apply({"tau1_nm": 0.1, "tau2_nm": 0.1})
     text = log_path.read_text()
     assert " Tx " in text and " Rx " in text
     assert "201" in text and "181" in text and " 80 " in text or "80  " in text
     blf = tmp_path / "later.blf"
-    with open_device("scara+fake://?nodes=1,2", name="arm", plant=ScaraPlant()) as dev:
+    with open_device("scara+fake://?nodes=1,2&tpdo_timeout_s=3&heartbeat_timeout_s=3",
+                     name="arm", plant=ScaraPlant()) as dev:
         dev.start_can_log(blf)
         dev.apply({"tau1_nm": 0.1, "tau2_nm": 0.1})
     ids = {m.arbitration_id for m in can.BLFReader(str(blf))}

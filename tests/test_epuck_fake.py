@@ -25,13 +25,16 @@ BANNER = (b"\x0c\x07WELCOME to the SerCom protocol on e-Puck\r\n"
           b"the EPFL education robot type \"H\" for help\r\n")
 
 
-def _read(fd: int, n: int | None = None, quiet_s: float = 0.08, limit_s: float = 2.0) -> bytes:
+def _read(fd: int, n: int | None = None, quiet_s: float = 0.08, limit_s: float = 2.0,
+          first_s: float = 0.5) -> bytes:
+    """Bytes until ``n`` came, or (``n`` None) until ``quiet_s`` passes without more; the
+    first byte may take ``first_s`` (a loaded machine starts the fake's reply late)."""
     out = b""
     end = time.monotonic() + limit_s
     while time.monotonic() < end and (n is None or len(out) < n):
         with selectors.PollSelector() as sel:
             sel.register(fd, selectors.EVENT_READ)
-            r = sel.select(quiet_s)
+            r = sel.select(quiet_s if out else max(quiet_s, first_s))
         if not r:
             if n is None:
                 break
@@ -409,7 +412,7 @@ def test_wifi_sends_nothing_before_a_valid_command_then_streams():
     """socket_task case 3: ``valid_cmd_received`` gates every send; after it, each pass of the
     loop re-sends what the last command asked for (case 5 → case 3 → case 5 …)."""
     with _wifi() as f, socket.create_connection(("127.0.0.1", f.port), timeout=2) as s:
-        assert _read(s.fileno(), quiet_s=0.05) == b""             # connected, nothing sent
+        assert _read(s.fileno(), quiet_s=0.05, first_s=0.2) == b""  # connected, nothing sent
         s.sendall(_cmd(0x02, 100, -100))
         got = _read(s.fileno(), 3 * 105)                           # one command, many packets
         pkts = _packets(got[: len(got) // 105 * 105])
@@ -424,7 +427,7 @@ def test_wifi_request_zero_gets_the_empty_header():
                                                             timeout=2) as s:
         s.sendall(_cmd(0x00, 250, 250))
         assert _read(s.fileno(), 1) == b"\x03"
-        assert _read(s.fileno(), quiet_s=0.05) == b""             # streaming off: once
+        assert _read(s.fileno(), quiet_s=0.05, first_s=0.2) == b""  # streaming off: once
         assert f.applied_steps_s == (250, 250)
     with _wifi() as f, socket.create_connection(("127.0.0.1", f.port), timeout=2) as s:
         s.sendall(_cmd(0x00))
