@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -74,44 +75,26 @@ def register(sub: Any) -> None:
     rep.set_defaults(func=_report)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} is not >= 1")
-    return value
+def _ranged(kind: Callable[[str], Any], ok: Callable[[Any], bool], why: str
+            ) -> Callable[[str], Any]:
+    """An argparse type: ``kind(text)`` if ``ok`` of it, else ``why`` (``{}``: the value)."""
+    noun = "an integer" if kind is int else "a number"
+
+    def parse(text: str) -> Any:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not {noun}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(why.format(value))
+        return value
+    return parse
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not 0 < value < 1e6:
-        raise argparse.ArgumentTypeError(f"{value} is not in (0, 1e6)")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if not 0 <= value < 2 ** 63:
-        raise argparse.ArgumentTypeError(f"{value} is not in 0 … 2**63 - 1")
-    return value
-
-
-def _jobs_arg(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value}: at least 1 experiment at a time")
-    return value
+_seed = _ranged(int, lambda v: 0 <= v < 2 ** 63, "{} is not in 0 … 2**63 - 1")
+_positive_int = _ranged(int, lambda v: v >= 1, "{} is not >= 1")
+_positive_float = _ranged(float, lambda v: 0 < v < 1e6, "{} is not in (0, 1e6)")
+_jobs_arg = _ranged(int, lambda v: v >= 1, "{}: at least 1 experiment at a time")
 
 
 def _n_workers(args: argparse.Namespace, n_experiments: int) -> int:
