@@ -1332,7 +1332,9 @@ class CanopenScara(ScaraArm):
             behaviour = context.get("drive_behaviour")
             if behaviour is not None and not isinstance(behaviour, DriveBehaviour):
                 raise DeviceStringError(url.raw, "drive_behaviour= must be a DriveBehaviour")
-            channel = f"hil-scara-{next(_channel_ids)}-{id(plant):x}"
+            # no trailing digits: log writers read a channel number from them (python-can's
+            # channel2int; BLF packs it in 16 bits, and id() hex can end in 954710)
+            channel = f"hil-scara-{next(_channel_ids)}-{id(plant):x}-sim"
             rack = DriveRack(channel, plant, list(opts.nodes), behaviour=behaviour,
                              plant_step_s=opts.plant_step_s)
             card = Cia402Card(name, opts, bus_kwargs={"channel": channel, "interface": "virtual",

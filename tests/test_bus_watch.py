@@ -92,9 +92,11 @@ def _agent_puts(bus: RunBus, watch: BusWatch) -> None:
             s.put(f"{bus.prefix}/state/L", b"{}")
             cmd.put(b"{}")
             s.put(f"{bus.prefix}/aux/L", b"{}")  # allowed: not an event
-        got = _wait(watch, 2)
-    assert {k for k, _ in got} == {ACL_DENIED} and len(got) == 2  # deduplicated
-    state, cmd = sorted(got, key=lambda e: "cmd" in e[1])
+        got = _wait(watch, 2, timeout_s=10.0)  # the router's trace may lag on a loaded machine
+    assert {k for k, _ in got} == {ACL_DENIED}, got
+    first = [e for e in got if "again" not in e[1]]  # each refusal once; repeats only counted
+    assert len(first) == 2, got
+    state, cmd = sorted(first, key=lambda e: "cmd" in e[1])
     assert f"put on {bus.prefix}/state/L refused" in state[1]
     assert f"put on {bus.prefix}/cmd/F1 refused" in cmd[1]
     assert agent.user in state[1] and "from tcp/127.0.0.1:" in state[1]

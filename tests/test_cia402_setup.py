@@ -294,3 +294,13 @@ def test_the_virtual_bus_has_no_timer_of_its_own():
         assert not bus.native_periodic
     finally:
         bus.shutdown()
+
+
+def test_the_fakes_can_channel_gives_log_writers_no_channel_number():
+    """python-can's log writers read a channel number from a channel name's trailing digits
+    (``channel2int``) and BLF packs it in 16 bits: the fake's name, made from ``id()`` in hex,
+    ended in digits now and then (``…954710``) and the BLF log raised in the receive thread."""
+    from can.util import channel2int
+
+    with open_device("scara+fake://?nodes=1,2", name="arm", plant=ScaraPlant()) as dev:
+        assert channel2int(dev.card.bus_kwargs["channel"]) is None
