@@ -52,6 +52,7 @@ class LiveClient:
         self.channels: dict[int, dict[str, Any]] = {}
         self.server_info: dict[str, Any] = {}
         self._subs: dict[int, int] = {}  # subscription id → channel id
+        self._wanted: set[str] = set()  # topics subscribed by name: followed to new channels
 
     # frames ----------------------------------------------------------------------------------
     def _read(self, n: int) -> bytes:
@@ -98,6 +99,14 @@ class LiveClient:
             elif msg.get("op") == "advertise":
                 for ch in msg.get("channels", []):
                     self.channels[int(ch["id"])] = ch
+                # a subscribed topic advertised anew (the next run's channels): follow it, as
+                # Foxglove's app does
+                again = [ch["topic"] for ch in msg.get("channels", [])
+                         if ch["topic"] in self._wanted and int(ch["id"]) not in
+                         self._subs.values()]
+                if again:
+                    self._subscribe_ids({t: int(ch["id"]) for ch in msg["channels"]
+                                         for t in again if ch["topic"] == t})
             elif msg.get("op") == "unadvertise":
                 for cid in msg.get("channelIds", []):
                     self.channels.pop(int(cid), None)
@@ -131,12 +140,18 @@ class LiveClient:
         return True
 
     def subscribe(self, topics: Iterable[str]) -> None:
+        """Subscribe to ``topics`` now, and to their channels advertised later (a new run)."""
         by_topic = {ch["topic"]: cid for cid, ch in self.channels.items()}
+        wanted = list(topics)
+        self._wanted.update(wanted)
+        self._subscribe_ids({t: by_topic[t] for t in wanted})
+
+    def _subscribe_ids(self, channels: dict[str, int]) -> None:
         subs = []
-        for topic in topics:
+        for cid in channels.values():
             sid = len(self._subs) + 1
-            self._subs[sid] = by_topic[topic]
-            subs.append({"id": sid, "channelId": by_topic[topic]})
+            self._subs[sid] = cid
+            subs.append({"id": sid, "channelId": cid})
         self._send(0x1, json.dumps({"op": "subscribe", "subscriptions": subs}).encode())
 
     def messages(self, timeout_s: float) -> Iterator[tuple[str, int, bytes]]:

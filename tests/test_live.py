@@ -56,8 +56,13 @@ def test_the_sdk_server_speaks_the_protocol_under_its_new_name():
 
 
 def _start_live_run(tmp_path: Path) -> tuple[subprocess.Popen[str], int]:
+    # runs of 60 s: the tests' few seconds of messages stay within the first run (each run has
+    # channels of its own; on a loaded machine a 10 s run could end inside the window)
+    exp = tmp_path / "p1_live.yaml"
+    exp.write_text(f"extends: {ROOT / 'experiments/p1_formation.yaml'}\nduration_s: 60\n",
+                   encoding="utf-8")
     proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run",
-                             str(ROOT / "experiments/p1_formation.yaml"), "--realtime",
+                             str(exp), "--realtime",
                              "--no-plots", "--out", str(tmp_path / "out"), "--live",
                              "127.0.0.1:0"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True, cwd=ROOT)
