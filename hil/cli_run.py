@@ -132,17 +132,20 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _job(args: argparse.Namespace, exp: Experiment, n_experiments: int, n_workers: int) -> Job:
+    from hil.runner import RunOptions
+
     if args.out is None:
         out = Path("results") / exp.name
     else:
         out = args.out / exp.name if n_experiments > 1 else args.out
     # several processes' bars on one terminal garble each other: none unless asked for
     progress = args.progress if n_workers == 1 or args.progress is not None else False
-    return Job(path=exp.path, out=out, study=study_of(exp), backend=args.backend,
-               seed=args.seed, realtime=args.realtime, lab=args.lab, progress=progress,
-               overwrite=args.overwrite, live=args.live, plots=not args.no_plots,
-               agents=args.agents, agent_processes=args.agent_processes,
-               join_timeout_s=args.join_timeout, bus_watch=args.bus_watch)
+    options = RunOptions(backend=args.backend, out=out, seed=args.seed, realtime=args.realtime,
+                         lab=args.lab, progress=progress, overwrite=args.overwrite,
+                         live=args.live, agents=args.agents,
+                         agent_processes=args.agent_processes,
+                         join_timeout_s=args.join_timeout, bus_watch=args.bus_watch)
+    return Job(path=exp.path, study=study_of(exp), options=options, plots=not args.no_plots)
 
 
 def _run_all(args: argparse.Namespace, experiments: list[Experiment], n_workers: int) -> int:
@@ -151,7 +154,7 @@ def _run_all(args: argparse.Namespace, experiments: list[Experiment], n_workers:
     if n_workers == 1:
         for job, exp in zip(jobs, experiments, strict=True):
             done = run_experiment(job, exp, print)
-            pages.append((job.out, done.summary))
+            pages.append((job.options.out, done.summary))
             codes.append(done.code)
             if done.code == 130:
                 break
@@ -159,7 +162,7 @@ def _run_all(args: argparse.Namespace, experiments: list[Experiment], n_workers:
         def report(i: int, done: Done | None) -> None:
             if done is not None:
                 print(done.text, flush=True)
-                pages.append((jobs[i].out, done.summary))
+                pages.append((jobs[i].options.out, done.summary))
                 codes.append(done.code)
 
         if run_pool(jobs, n_workers, report):

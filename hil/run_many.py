@@ -25,7 +25,7 @@ from hil.errors import HilError
 
 if TYPE_CHECKING:
     from hil.experiment import Experiment
-    from hil.runner import Runner
+    from hil.runner import Runner, RunOptions
 
 RESULT_FILES = ("summary.json, report.html, <case>-<controller>/states.csv, commands.csv, "
                 "events.csv, recording.mcap")
@@ -36,22 +36,11 @@ class Job:
     """One experiment of the command, as a worker gets it (it loads the file again)."""
 
     path: Path
-    out: Path
     #: The study's registered name and ``module:Class``: one registered at run time (a test's
     #: fixture) is registered in the worker too.
     study: tuple[str, str]
-    backend: str = "sim"
-    seed: int | None = None
-    realtime: bool = False
-    lab: Path | None = None
-    progress: bool | None = None
-    overwrite: bool = False
-    live: str | None = None
+    options: RunOptions
     plots: bool = True
-    agents: str = "inline"
-    agent_processes: int | None = None
-    join_timeout_s: float | None = None
-    bus_watch: str = "logins"
 
 
 @dataclass
@@ -93,14 +82,9 @@ def run_experiment(job: Job, exp: Experiment, emit: Callable[[str], None]) -> Do
     global _current
     from hil.html_report import write_report
     from hil.report import format_report, make_plots
-    from hil.runner import Runner, RunOptions
+    from hil.runner import Runner
 
-    runner = Runner(exp, RunOptions(backend=job.backend, out=job.out, seed=job.seed,
-                                    realtime=job.realtime, lab=job.lab, progress=job.progress,
-                                    overwrite=job.overwrite, live=job.live,
-                                    agents=job.agents, agent_processes=job.agent_processes,
-                                    join_timeout_s=job.join_timeout_s,
-                                    bus_watch=job.bus_watch))
+    runner = Runner(exp, job.options)
     _current = runner
     if _stop.is_set():  # signalled while it was being made: it stops at its first tick
         runner.interrupt.set(_stop_cause or "the stop of the command")
@@ -108,16 +92,17 @@ def run_experiment(job: Job, exp: Experiment, emit: Callable[[str], None]) -> Do
         summary = runner.run()
     finally:
         _current = None
+    out = job.options.out
     lines = [format_report(summary)]
     emit(lines[-1])
     if job.plots:
-        plots = make_plots(exp, job.out, summary)
+        plots = make_plots(exp, out, summary)
         if plots:
             lines.append(f"\nplots: {', '.join(str(p) for p in plots)}")
             emit(lines[-1])
-    lines.append(f"report: {write_report(job.out, summary)}")
+    lines.append(f"report: {write_report(out, summary)}")
     emit(lines[-1])
-    lines.append(f"results: {job.out}/ ({RESULT_FILES})\n")
+    lines.append(f"results: {out}/ ({RESULT_FILES})\n")
     emit(lines[-1])
     return Done(summary, "\n".join(lines), exit_code(summary))
 
@@ -196,7 +181,7 @@ def run_pool(jobs: Sequence[Job], n_workers: int,
     ctx = multiprocessing.get_context("spawn")
     stop = ctx.Event()
     # the longest first, so that no long one starts last; printed in the order given
-    order = sorted(range(len(jobs)), key=lambda i: -_earlier_wall_time(jobs[i].out))
+    order = sorted(range(len(jobs)), key=lambda i: -_earlier_wall_time(jobs[i].options.out))
     futures: list[Future[Done | None]] = []  # filled before any job can start
     with _forwarding(futures, stop) as signalled, \
             ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_worker_init,
