@@ -252,12 +252,12 @@ def groups_of(robots: list[str], processes: int | None = None) -> list[tuple[str
 def read_join(path: Path) -> dict[str, Any]:
     try:
         data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
-        for key in ("experiment", "study", "label", "seed", "prefix", "connect", "robots"):
-            data[key]  # noqa: B018 - presence
     except (OSError, ValueError) as exc:
         raise HilError(f"{path}: cannot read the join file ({exc})") from None
-    except KeyError as exc:
-        raise HilError(f"{path}: not a hil join file (no {exc})") from None
+    missing = [k for k in ("experiment", "study", "label", "seed", "prefix", "connect",
+                           "robots") if not isinstance(data, dict) or k not in data]
+    if missing:
+        raise HilError(f"{path}: not a hil join file (no {', '.join(missing)})")
     return data
 
 

@@ -550,15 +550,15 @@ class RunBus:
     def _open(self, chosen: bool) -> Any:
         """The router's session. A port this bus chose may be taken between ``free_port`` and
         the bind (another run starting at the same moment, ``hil run --jobs``): then another."""
-        for attempt in range(5):
+        for _ in range(4):
             try:
                 return zenoh.open(zenoh_config(self.endpoints))
             except zenoh.ZError as exc:
-                if not chosen or attempt == 4 or "Address already in use" not in str(exc):
+                if not chosen or "Address already in use" not in str(exc):
                     raise
                 self.endpoints = replace(self.endpoints,
                                          listen=[f"tcp/127.0.0.1:{free_port()}"])
-        raise AssertionError("unreachable")
+        return zenoh.open(zenoh_config(self.endpoints))  # the fifth try: its error is the one
 
     def _remove_dictionary(self) -> None:
         if self._dir is not None:

@@ -145,10 +145,12 @@ class _Tap:
                 self._counts[key] = self._counts.get(key, 0) + 1
             self._cond.notify_all()
 
-    def wait_all(self, sent: Mapping[tuple[str, int], int], timeout_s: float) -> bool:
-        """Wait until every message counted in ``sent`` has arrived (the end-of-run barrier)."""
+    def wait_all(self, sent: Mapping[int, Mapping[str, int]], timeout_s: float) -> bool:
+        """Wait until every message counted in ``sent`` (tick → kind → n) has arrived (the
+        end-of-run barrier)."""
         def done() -> bool:
-            return all(self._counts.get(key, 0) >= n for key, n in sent.items())
+            return all(self._counts.get((kind, tick), 0) >= n
+                       for tick, kinds in sent.items() for kind, n in kinds.items())
 
         with self._cond:
             return self._cond.wait_for(done, timeout=timeout_s)
@@ -260,8 +262,7 @@ class Runner:
         self._dead: set[str] = set()
         self.run_id = f"{exp.name}-{uuid.uuid4().hex[:8]}"
         self.on_tick: Callable[[RunSpec, int], None] | None = None
-        self._sent: dict[tuple[str, int], int] = {}
-        self._sent_at: dict[int, dict[str, int]] = {}
+        self._sent_at: dict[int, dict[str, int]] = {}  # tick → kind → messages put
         self._io: DeviceIO | None = None  # the loop's device I/O threads
         self._host: AgentHost | None = None  # inline agents
         self._procs: AgentProcesses | None = None  # agent processes (--agents process)
@@ -294,7 +295,6 @@ class Runner:
         bus.put(bus.key(kind, robot), msg)
 
     def _count_sent(self, kind: str, tick: int) -> None:
-        self._sent[(kind, tick)] = self._sent.get((kind, tick), 0) + 1
         per_tick = self._sent_at.setdefault(tick, {})  # a tick's own counts: no rescan of all
         per_tick[kind] = per_tick.get(kind, 0) + 1
 
@@ -392,7 +392,7 @@ class Runner:
     # -------------------------------------------------------------------------------------
     def run_one(self, spec: RunSpec) -> RunOutcome:
         exp, opts = self.exp, self.opts
-        self._sent, self._sent_at = {}, {}
+        self._sent_at = {}
         self._tick, self._t, self._stop_recorded = -1, 0.0, False
         self.safety = SafetyLayer(self.limits)  # fresh per run: its counts are the run's
         self.faults = FaultPlan(list(exp.faults))
@@ -511,7 +511,7 @@ class Runner:
             self._bus_rejections(self._tick, clock.now(), {}, tap, bus)
             self._write_link_stats(outcome.folder, devices, bus, clock)
             self._agent_clocks(bus, clock, outcome)
-            tap.wait_all(self._sent, timeout_s=2.0)  # the last events reach the tap
+            tap.wait_all(self._sent_at, timeout_s=2.0)  # the last events reach the tap
             for kind, msg, raw in tap.drain():
                 recorder.record(kind, msg, raw)
             recorder.flush()
@@ -667,10 +667,10 @@ class Runner:
         clock that is tick ``k`` (waited for up to a period: a kill loses at most it). In
         lockstep it is tick ``k - 1``, whose samples are in by now: no round trip to the tap
         every tick, and every drain still holds whole ticks in their order (the same tables)."""
-        done = k if not lockstep or k == ticks else k - 1
-        for tick in (done - 1, done) if lockstep and k == ticks and k > 0 else (done,):
-            if tick < 0:
-                continue
+        last = k == ticks
+        done = k if not lockstep or last else k - 1
+        first = done - 1 if lockstep and last else done  # lockstep's last tick completes two
+        for tick in range(max(first, 0), done + 1):
             ok = tap.wait_counts(tick, dict(self._sent_at.get(tick, {})),
                                  wait_s if lockstep else self.exp.period_s)
             if not ok and lockstep:
