@@ -18,7 +18,7 @@ import numpy as np
 
 from hil.control.formation_p1 import CAParams, NFCParams
 from hil.studies.base import RunData, RunResult, RunSpec
-from hil.studies.p1_formation.scoring import INDICES, integrate
+from hil.studies.p1_formation.scoring import INDICES, itse_itae
 from hil.studies.p1_formation.tables import TableCheck
 
 if TYPE_CHECKING:
@@ -86,10 +86,7 @@ def direct_run(study: P1Formation, case: str, name: str, params: object) -> Pair
         world.step(dt)
     data = RunData(RunSpec(case, name), states={
         n: {c: np.asarray(v, dtype=float) for c, v in cols.items()} for n, cols in rec.items()})
-    tt, E = study._errors(data)
-    how = study.config.metrics.integration
-    return (integrate(tt * np.sum(E**2, axis=(1, 2)), tt, how),
-            integrate(tt * np.sum(np.abs(E), axis=(1, 2)), tt, how))
+    return itse_itae(*study._errors(data), study.config.metrics.integration)
 
 
 def _variants(study: P1Formation) -> dict[str, object]:

@@ -75,15 +75,19 @@ def integrate(y: np.ndarray, t: np.ndarray, integration: str) -> float:
     return float(np.sum(y[:-1] * np.diff(t)))   # left rectangle at the period
 
 
+def itse_itae(t: np.ndarray, E: np.ndarray, integration: str) -> tuple[float, float]:
+    """ITSE ∫ t Σ_i (e_xi² + e_yi²) dt and ITAE ∫ t Σ_i (|e_xi| + |e_yi|) dt."""
+    return (integrate(t * np.sum(E**2, axis=(1, 2)), t, integration),
+            integrate(t * np.sum(np.abs(E), axis=(1, 2)), t, integration))
+
+
 def formation_metrics(data: RunData, t: np.ndarray, E: np.ndarray, followers: tuple[str, ...],
                       metrics: Metrics) -> dict[str, float]:
     """ITSE, ITAE, initial/final RMS error, final peak error and the saturated fraction."""
-    sq = np.sum(E**2, axis=(1, 2))
-    ab = np.sum(np.abs(E), axis=(1, 2))
+    itse, itae = itse_itae(t, E, metrics.integration)
     rms = np.sqrt(np.mean(E**2, axis=(1, 2)))
     final = t >= (t[-1] - metrics.converge_window_s + 1e-9)
-    out = {"ITSE": integrate(t * sq, t, metrics.integration),
-           "ITAE": integrate(t * ab, t, metrics.integration),
+    out = {"ITSE": itse, "ITAE": itae,
            "e_rms_initial_m": float(rms[0]), "e_rms_final_m": float(np.mean(rms[final])),
            "e_max_final_m": float(np.max(np.abs(E[final])))}
     out.update(reading_metrics(t, E, metrics.integration))
