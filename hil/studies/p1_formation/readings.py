@@ -13,6 +13,7 @@ from collections.abc import Callable, Mapping
 
 from hil.studies.base import RunResult
 from hil.studies.p1_formation.config import CONTROLLERS, Paper
+from hil.studies.p1_formation.scoring import INDICES
 from hil.studies.p1_formation.tables import TableCheck
 
 Pair = tuple[float, float]
@@ -42,14 +43,14 @@ def _cell(v: Pair, paper: Mapping[str, float]) -> str:
 
 def _fails(vals: Mapping[str, list[Pair]], cases: list[str], j: int) -> list[str]:
     """Where ANFFC < NFC < CA fails under reading ``j``."""
-    return [f"{c} {idx}" for c in cases for i, idx in enumerate(("ITSE", "ITAE"))
+    return [f"{c} {idx}" for c in cases for i, idx in enumerate(INDICES)
             if not vals[f"{c}/ANFFC"][j][i] < vals[f"{c}/NFC"][j][i] < vals[f"{c}/CA"][j][i]]
 
 
 def _log_ratio(vals: Mapping[str, list[Pair]], paper: Paper, cases: list[str], j: int) -> float:
     """The geometric mean of ours / paper over the published cells (1: Table 2's scale)."""
     logs = [math.log(vals[f"{c}/{k}"][j][i] / p[idx]) for c in cases for k in CONTROLLERS
-            for i, idx in enumerate(("ITSE", "ITAE"))
+            for i, idx in enumerate(INDICES)
             if (p := paper.values(c, k)).get(idx) and vals[f"{c}/{k}"][j][i] > 0]
     return math.exp(sum(logs) / len(logs)) if logs else math.nan
 
