@@ -74,11 +74,11 @@ def command_metrics(cmd: Mapping[str, np.ndarray], f: str, period_s: float) -> d
     return out
 
 
-LEADER_DATA = ("leader_x_m", "leader_y_m", "leader_vx_m_s", "leader_vy_m_s",
-               "leader_heading_rad")
-#: the recorded leader state a used value is compared with (heading may be absent: 0)
+#: the leader data a follower's command used → the recorded leader state it is compared with
+#: (heading may be absent: 0)
 _STATE_OF = {"leader_x_m": "x_m", "leader_y_m": "y_m", "leader_vx_m_s": "vx_m_s",
              "leader_vy_m_s": "vy_m_s", "leader_heading_rad": "heading_rad"}
+LEADER_DATA = tuple(_STATE_OF)
 
 
 def hold_metrics(cmd: Mapping[str, np.ndarray], lead: Mapping[str, np.ndarray], f: str,
