@@ -39,14 +39,21 @@ def format_table(summary: dict[str, Any]) -> str:
                 and ref != 0 else None
             rows.append((run["case"], run["controller"], name, _num(ours), _num(ref),
                          _num(ratio)))
+    return "\n".join(_aligned(rows, left=3))
+
+
+def _aligned(rows: list[Any], left: int, indent: str = "") -> list[str]:
+    """``rows`` (the first: the header, ruled under) in columns, the first ``left`` flush left,
+    the others flush right."""
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = []
     for i, row in enumerate(rows):
-        lines.append("  ".join(c.ljust(w) if j < 3 else c.rjust(w)
-                               for j, (c, w) in enumerate(zip(row, widths, strict=True))))
+        lines.append(indent + "  ".join(c.ljust(w) if j < left else c.rjust(w)
+                                        for j, (c, w) in enumerate(zip(row, widths,
+                                                                       strict=True))))
         if i == 0:
-            lines.append("  ".join("-" * w for w in widths))
-    return "\n".join(lines)
+            lines.append(indent + "  ".join("-" * w for w in widths))
+    return lines
 
 
 def format_check_table(table: dict[str, Any]) -> str:
@@ -55,12 +62,7 @@ def format_check_table(table: dict[str, Any]) -> str:
         [list(map(str, r)) for r in table.get("rows", [])]
     n = max((len(r) for r in rows), default=0)
     rows = [r + [""] * (n - len(r)) for r in rows]
-    widths = [max(len(r[i]) for r in rows) for i in range(n)]
-    lines = [f"    {table.get('title', '')}"]
-    for i, row in enumerate(rows):
-        lines.append("    " + "  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)))
-        if i == 0:
-            lines.append("    " + "  ".join("-" * w for w in widths))
+    lines = [f"    {table.get('title', '')}", *_aligned(rows, left=n, indent="    ")]
     if table.get("caption"):
         lines.append(f"    {table['caption']}")
     return "\n".join(lines)
