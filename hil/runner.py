@@ -15,7 +15,6 @@ import sys
 import threading
 import time
 import uuid
-import zlib
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import ExitStack, contextmanager
 from dataclasses import asdict, dataclass, field
@@ -23,7 +22,6 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import numpy as np
 import yaml
 import zenoh
 
@@ -52,7 +50,7 @@ from hil.lab import Lab, load_lab
 from hil.pose_sources import PoseContext, PoseSpec, checked, lab_pose_source
 from hil.recorder import RunRecorder, read_run
 from hil.safety import SafetyLayer, SafetySection, tightened
-from hil.studies.base import AgentLogic, Check, RunResult, RunSpec
+from hil.studies.base import AgentLogic, Check, RunResult, RunSpec, case_rng
 from hil.summary import write_summary
 from hil.verifier import verify
 from sim_backends.base import World
@@ -402,7 +400,7 @@ class Runner:
         sim = opts.backend == "sim"
         clock: Clock = SimClock() if sim and not opts.realtime else WallClock()
         # the same disturbance sequence for every controller of a case: a fair comparison
-        rng = np.random.default_rng([self.seed, zlib.crc32(spec.case.encode())])
+        rng = case_rng(self.seed, spec.case)
         world: World | None = exp.study.build_world(spec, rng) if sim else None
         agents = exp.study.agents(spec)
         meta = {"experiment": exp.name, "case": spec.case, "controller": spec.controller,

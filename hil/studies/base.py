@@ -10,6 +10,7 @@ state and converts its output (e.g. head-point velocity) to actuator quantities.
 
 from __future__ import annotations
 
+import zlib
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -125,6 +126,12 @@ class RobotSection(Section):
         description="initial state, quantities with units (x_m, y_m, theta_rad, q1_rad, …)")
     sim_device: str | None = Field(
         None, description="device string on the sim backend, overriding sim.device")
+
+
+def case_rng(seed: int, case: str) -> np.random.Generator:
+    """The random stream a case's plants are built with: the same for every controller of the
+    case (a fair comparison), from the run's seed and the case's name."""
+    return np.random.default_rng([seed, zlib.crc32(case.encode())])
 
 
 def setup_of(info: ValidationInfo) -> Setup:

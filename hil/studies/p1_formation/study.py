@@ -13,7 +13,16 @@ import numpy as np
 
 from hil.control.expr import compile_expression
 from hil.control.formation_p1 import ANFFCParams, NFCParams, head_point_m
-from hil.studies.base import AgentLogic, Check, RunData, RunResult, RunSpec, Setup, Study
+from hil.studies.base import (
+    AgentLogic,
+    Check,
+    RunData,
+    RunResult,
+    RunSpec,
+    Setup,
+    Study,
+    case_rng,
+)
 from hil.studies.p1_formation.agents import CaseSpec, FollowerAgent, LeaderAgent
 from hil.studies.p1_formation.config import CONTROLLERS, P1Config, P1Robot, Topology
 from hil.studies.p1_formation.conformance import eq21_residual_m_s
@@ -77,7 +86,7 @@ class P1Formation(Study[P1Config]):
         """The δ seed ``case``'s runs used (as the runner draws it from the file's seed if no
         run of the case was built in this process, e.g. ``hil report``)."""
         if case not in self.delta_seeds:
-            rng = np.random.default_rng([self.setup.seed, zlib.crc32(case.encode())])
+            rng = case_rng(self.setup.seed, case)
             return int(rng.integers(0, 2**63 - 1))
         return self.delta_seeds[case]
 
