@@ -49,10 +49,51 @@ class MF:
         p = self.params
         if self.kind == "gauss":
             return np.asarray(np.exp(-0.5 * ((x - p[0]) / p[1]) ** 2))
-        a, b, c, d = (p[0], p[1], p[1], p[2]) if self.kind == "tri" else p
+        a, b, c, d = self.corners()
         with np.errstate(divide="ignore", invalid="ignore"):
             rise = np.where(b > a, (x - a) / (b - a), 1.0)
             fall = np.where(d > c, (d - x) / (d - c), 1.0)
+        y = np.minimum(rise, fall)
+        y = np.where((x < a) | (x > d), 0.0, y)
+        y = np.where((x >= b) & (x <= c), 1.0, y)
+        return np.asarray(np.clip(y, 0.0, 1.0))
+
+    def corners(self) -> tuple[float, ...]:
+        """A ``tri`` or ``trap`` set as the trapezoid (a, b, c, d)."""
+        p = self.params
+        return (p[0], p[1], p[1], p[2]) if self.kind == "tri" else p
+
+
+class _SetBank:
+    """All the sets of one variable evaluated at once, element by element as ``MF.__call__``
+    does (the same numbers): a few numpy calls per input instead of a dozen per set."""
+
+    def __init__(self, sets: Sequence[MF]) -> None:
+        self.linear = [i for i, mf in enumerate(sets) if mf.kind != "gauss"]
+        self.gauss = [i for i, mf in enumerate(sets) if mf.kind == "gauss"]
+        self.size = len(sets)
+        abcd = np.array([sets[i].corners() for i in self.linear], dtype=float).reshape(-1, 4)
+        self.a, self.b, self.c, self.d = (abcd[:, j:j + 1] for j in range(4))
+        self.rises, self.falls = self.b > self.a, self.d > self.c
+        # shoulders divide by 1 instead of 0 (no warnings); np.where replaces them by 1 anyway
+        self.rise_span = np.where(self.rises, self.b - self.a, 1.0)
+        self.fall_span = np.where(self.falls, self.d - self.c, 1.0)
+        ms = np.array([sets[i].params for i in self.gauss], dtype=float).reshape(-1, 2)
+        self.mean, self.sigma = ms[:, :1], ms[:, 1:]
+
+    def __call__(self, x: Array) -> Array:
+        """Memberships, shape (number of sets, n), for x of shape (n,)."""
+        if not self.gauss:
+            return self._linear(x)
+        out = np.empty((self.size, x.shape[0]))
+        out[self.linear] = self._linear(x)
+        out[self.gauss] = np.exp(-0.5 * ((x - self.mean) / self.sigma) ** 2)
+        return out
+
+    def _linear(self, x: Array) -> Array:
+        a, b, c, d = self.a, self.b, self.c, self.d
+        rise = np.where(self.rises, (x - a) / self.rise_span, 1.0)
+        fall = np.where(self.falls, (d - x) / self.fall_span, 1.0)
         y = np.minimum(rise, fall)
         y = np.where((x < a) | (x > d), 0.0, y)
         y = np.where((x >= b) & (x <= c), 1.0, y)
@@ -82,6 +123,10 @@ class Rule:
     when: tuple[tuple[str, str], ...]
     then: str
     weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.weight <= 1.0:
+            raise ValueError(f"a rule weight must be in [0, 1], got {self.weight}")
 
 
 class MamdaniFIS:
@@ -114,10 +159,21 @@ class MamdaniFIS:
         self.universe = np.linspace(output.lo, output.hi, resolution)
         # output sets sampled once, one row per rule
         self._consequents = np.stack([output.sets[r.then](self.universe) for r in self.rules])
-        self._weights = np.array([r.weight for r in self.rules], dtype=float)
+        self._weights = np.array([r.weight for r in self.rules], dtype=float)[:, None]
+        # Each input's sets in one bank; the memberships of all inputs are rows of one table
+        # whose last row is 1 (the pad of rules with fewer terms: x·1 = min(x, 1) = x).
+        self._banks: dict[str, tuple[_SetBank, int]] = {}
+        row: dict[tuple[str, str], int] = {}
+        for name, variable in self.inputs.items():
+            self._banks[name] = (_SetBank(list(variable.sets.values())), len(row))
+            row.update({(name, s): len(row) + j for j, s in enumerate(variable.sets)})
+        self._n_rows = len(row) + 1
+        width = max(len(r.when) for r in self.rules)
+        terms = [[row[t] for t in r.when] + [len(row)] * (width - len(r.when)) for r in self.rules]
+        self._terms = np.array(terms, dtype=np.intp).reshape(len(self.rules), width).T
 
     def firing(self, **inputs: ArrayLike) -> Array:
-        """Rule strengths, shape (n_rules, n) for inputs of shape (n,) (or (n_rules,))."""
+        """Rule strengths, shape (n_rules, n) for inputs of shape (n,) (or (1,))."""
         values = {}
         for name, var in self.inputs.items():
             if name not in inputs:
@@ -125,29 +181,29 @@ class MamdaniFIS:
             values[name] = np.clip(np.atleast_1d(np.asarray(inputs[name], dtype=float)),
                                    var.lo, var.hi)
         n = max(v.shape[0] for v in values.values())
-        memberships: dict[tuple[str, str], Array] = {}  # each set once per call, not per rule
-        out = np.empty((len(self.rules), n))
-        for i, rule in enumerate(self.rules):
-            degree = np.ones(n)
-            for term in rule.when:
-                mu = memberships.get(term)
-                if mu is None:
-                    var_name, set_name = term
-                    mu = memberships[term] = self.inputs[var_name].sets[set_name](
-                        values[var_name])
-                degree = degree * mu if self.and_op == "prod" else np.minimum(degree, mu)
-            out[i] = degree * self._weights[i]
-        return out
+        mu = np.empty((self._n_rows, n))
+        mu[-1] = 1.0
+        for name, (bank, first) in self._banks.items():
+            mu[first:first + bank.size] = bank(values[name])
+        degree = np.ones((len(self.rules), n))
+        for term in self._terms:  # the rules' first terms, then their second terms, ...
+            degree = degree * mu[term] if self.and_op == "prod" else np.minimum(degree, mu[term])
+        return np.asarray(degree * self._weights)
 
     def aggregate(self, **inputs: ArrayLike) -> Array:
         """The aggregated output membership on ``universe``, shape (n, resolution)."""
-        w = self.firing(**inputs)[:, :, None]            # (R, n, 1)
-        c = self._consequents[:, None, :]                 # (R, 1, U)
+        w = self.firing(**inputs)
+        # A rule that fires nowhere implies 0 everywhere (weights >= 0): a factor 1 - 0 = 1 of
+        # probor, a term 0 of the sum, never above the max (>= 0): leaving it out changes no
+        # bit (the reductions over rules run one rule after another) and skips most rules.
+        fired = w.any(axis=1)
+        w = w[fired][:, :, None]                          # (R fired, n, 1)
+        c = self._consequents[fired][:, None, :]          # (R fired, 1, U)
         implied = np.minimum(w, c) if self.implication == "min" else w * c
         if self.aggregation == "probor":
             return np.asarray(1.0 - np.prod(1.0 - implied, axis=0))
         if self.aggregation == "max":
-            return np.asarray(implied.max(axis=0))
+            return np.asarray(implied.max(axis=0, initial=0.0))
         return np.asarray(np.minimum(implied.sum(axis=0), 1.0))
 
     def __call__(self, **inputs: ArrayLike) -> Array:
