@@ -183,3 +183,13 @@ def test_no_rule_fired_aggregates_to_zero(aggregation):
 def test_rule_weights_outside_zero_one_are_refused():
     with pytest.raises(ValueError, match="weight"):
         Rule((("x", "L"),), "A", -0.5)
+
+
+def test_rules_without_terms_fire_fully():
+    x = Variable("x", 0, 1, {"L": MF("tri", (0, 0, 1))})
+    out = Variable("u", 0, 10, {"A": MF("tri", (0, 1, 2)), "B": MF("trap", (6, 8, 10, 10))})
+    for rules in ([Rule((), "A", 0.5)], [Rule((), "B"), Rule((("x", "L"),), "A")]):
+        fis, ref = (cls([x], out, rules) for cls in (MamdaniFIS, _Straightforward))
+        kw = {"x": np.array([-1.0, 0.0, 0.3, 1.0, 2.0])}
+        assert np.array_equal(fis.firing(**kw), ref.firing(**kw))
+        assert np.array_equal(fis(**kw), ref(**kw))

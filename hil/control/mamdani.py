@@ -65,13 +65,12 @@ class MF:
 
 
 class _SetBank:
-    """All the sets of one variable evaluated at once, element by element as ``MF.__call__``
-    does (the same numbers): a few numpy calls per input instead of a dozen per set."""
+    """Many sets evaluated at once, element by element as ``MF.__call__`` does (the same
+    numbers): a dozen numpy calls for all the sets instead of a dozen per set."""
 
     def __init__(self, sets: Sequence[MF]) -> None:
         self.linear = [i for i, mf in enumerate(sets) if mf.kind != "gauss"]
         self.gauss = [i for i, mf in enumerate(sets) if mf.kind == "gauss"]
-        self.size = len(sets)
         abcd = np.array([sets[i].corners() for i in self.linear], dtype=float).reshape(-1, 4)
         self.a, self.b, self.c, self.d = (abcd[:, j:j + 1] for j in range(4))
         self.rises, self.falls = self.b > self.a, self.d > self.c
@@ -82,12 +81,12 @@ class _SetBank:
         self.mean, self.sigma = ms[:, :1], ms[:, 1:]
 
     def __call__(self, x: Array) -> Array:
-        """Memberships, shape (number of sets, n), for x of shape (n,)."""
+        """Memberships, shape (number of sets, n), for x of that shape (row i: set i's input)."""
         if not self.gauss:
             return self._linear(x)
-        out = np.empty((self.size, x.shape[0]))
-        out[self.linear] = self._linear(x)
-        out[self.gauss] = np.exp(-0.5 * ((x - self.mean) / self.sigma) ** 2)
+        out = np.empty_like(x)
+        out[self.linear] = self._linear(x[self.linear])
+        out[self.gauss] = np.exp(-0.5 * ((x[self.gauss] - self.mean) / self.sigma) ** 2)
         return out
 
     def _linear(self, x: Array) -> Array:
@@ -160,33 +159,38 @@ class MamdaniFIS:
         # output sets sampled once, one row per rule
         self._consequents = np.stack([output.sets[r.then](self.universe) for r in self.rules])
         self._weights = np.array([r.weight for r in self.rules], dtype=float)[:, None]
-        # Each input's sets in one bank; the memberships of all inputs are rows of one table
-        # whose last row is 1 (the pad of rules with fewer terms: x·1 = min(x, 1) = x).
-        self._banks: dict[str, tuple[_SetBank, int]] = {}
+        # The sets of all inputs in one bank, one row per (input, set); the rules' terms are
+        # row numbers, padded with a row of 1 (x·1 = min(x, 1) = x for memberships in [0, 1]).
         row: dict[tuple[str, str], int] = {}
-        for name, variable in self.inputs.items():
-            self._banks[name] = (_SetBank(list(variable.sets.values())), len(row))
+        row_input: list[int] = []
+        for i, (name, variable) in enumerate(self.inputs.items()):
             row.update({(name, s): len(row) + j for j, s in enumerate(variable.sets)})
-        self._n_rows = len(row) + 1
-        width = max(len(r.when) for r in self.rules)
+            row_input += [i] * len(variable.sets)
+        self._row_input = np.array(row_input, dtype=np.intp)
+        universes = np.array([(v.lo, v.hi) for v in self.inputs.values()])[self._row_input]
+        self._row_lo, self._row_hi = universes[:, :1], universes[:, 1:]
+        self._bank = _SetBank([self.inputs[name].sets[s] for name, s in row])
+        width = max(1, max(len(r.when) for r in self.rules))
         terms = [[row[t] for t in r.when] + [len(row)] * (width - len(r.when)) for r in self.rules]
-        self._terms = np.array(terms, dtype=np.intp).reshape(len(self.rules), width).T
+        self._terms = np.array(terms, dtype=np.intp).T          # (width, R)
 
     def firing(self, **inputs: ArrayLike) -> Array:
         """Rule strengths, shape (n_rules, n) for inputs of shape (n,) (or (1,))."""
-        values = {}
-        for name, var in self.inputs.items():
+        values = []
+        for name in self.inputs:
             if name not in inputs:
                 raise ValueError(f"missing input '{name}'")
-            values[name] = np.clip(np.atleast_1d(np.asarray(inputs[name], dtype=float)),
-                                   var.lo, var.hi)
-        n = max(v.shape[0] for v in values.values())
-        mu = np.empty((self._n_rows, n))
+            values.append(np.atleast_1d(np.asarray(inputs[name], dtype=float)))
+        n = max(v.shape[0] for v in values)
+        x = np.empty((len(values), n))
+        for i, v in enumerate(values):
+            x[i] = v
+        mu = np.empty((len(self._row_input) + 1, n))
+        mu[:-1] = self._bank(np.clip(x[self._row_input], self._row_lo, self._row_hi))
         mu[-1] = 1.0
-        for name, (bank, first) in self._banks.items():
-            mu[first:first + bank.size] = bank(values[name])
-        degree = np.ones((len(self.rules), n))
-        for term in self._terms:  # the rules' first terms, then their second terms, ...
+        # the rules' first terms (1·μ = min(1, μ) = μ), then their second terms, ...
+        degree = mu[self._terms[0]]
+        for term in self._terms[1:]:
             degree = degree * mu[term] if self.and_op == "prod" else np.minimum(degree, mu[term])
         return np.asarray(degree * self._weights)
 
