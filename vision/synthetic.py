@@ -11,9 +11,12 @@ Poses come from a ``sim_backends.base.World`` (each plant's ``truth()``: robot c
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import math
+import threading
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Any
 
 import cv2
 import numpy as np
@@ -102,9 +105,147 @@ def _disk_alpha(n: int = 96) -> np.ndarray:
     return a
 
 
+#: output tiles [px] whose source extents in the ideal canvas are precomputed: a frame remaps
+#: only the tiles that read a pixel its moving planes painted
+TILE_PX = 16
+#: image noise kept for the next camera of the same seed, per process [bytes] (see _NoiseStream;
+#: 512 MiB holds ~140 frames at 1280×720)
+NOISE_BANK_BYTES = 512 << 20
+_FULL = (slice(None), slice(None))
+Region = tuple[slice, slice]
+
+
+@dataclass(frozen=True)
+class _Lens:
+    """A camera model's distortion remap: the ideal (undistorted) canvas's intrinsics and size,
+    the maps (None without distortion or skew) and, per output tile of ``TILE_PX``², the canvas
+    pixels its bilinear taps can read (inclusive x0, x1, y0, y1; 4 × tiles down × tiles
+    across)."""
+
+    K_ideal: np.ndarray
+    ideal_size: tuple[int, int]
+    map: tuple[np.ndarray, np.ndarray] | None = None
+    tiles: np.ndarray | None = None
+
+
+def _lens_of(model: CameraModel) -> _Lens:
+    return _lens(model.width, model.height, model.camera_matrix.tobytes(),
+                 model.dist_coeffs.tobytes())
+
+
+@lru_cache(maxsize=8)
+def _lens(width: int, height: int, camera_matrix: bytes, dist_coeffs: bytes) -> _Lens:
+    """Built once per model (``cv2.undistortPoints`` of every pixel: ~0.2 s at 1280×720), not
+    once per camera (each run of an experiment builds one)."""
+    K_in = np.frombuffer(camera_matrix).reshape(3, 3)
+    dist = np.frombuffer(dist_coeffs)
+    K = K_in.copy()
+    K[0, 1] = 0.0  # skew is folded into the remap (rarely non-zero)
+    K.setflags(write=False)
+    if not np.any(dist != 0) and K_in[0, 1] == 0:
+        return _Lens(K, (width, height))
+    uu, vv = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    pts = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
+    ideal = cv2.undistortPoints(pts, K_in, dist, P=K).reshape(-1, 2)
+    lo = np.floor(ideal.min(axis=0)) - 2
+    hi = np.ceil(ideal.max(axis=0)) + 2
+    # an ideal canvas at most half again as large as the frame on each side
+    lo = np.maximum(lo, [-0.5 * width, -0.5 * height])
+    hi = np.minimum(hi, [1.5 * width, 1.5 * height])
+    ox, oy = int(-lo[0]), int(-lo[1])
+    size = (int(hi[0] - lo[0]), int(hi[1] - lo[1]))
+    K = K.copy()
+    K[0, 2] += ox
+    K[1, 2] += oy
+    K.setflags(write=False)
+    mx = (ideal[:, 0] + ox).reshape(height, width).astype(np.float32)
+    my = (ideal[:, 1] + oy).reshape(height, width).astype(np.float32)
+    maps = cv2.convertMaps(mx, my, cv2.CV_16SC2)
+    for m in maps:
+        m.setflags(write=False)
+    return _Lens(K, size, maps, _tile_extents(maps[0], size))
+
+
+def _tile_extents(map1: np.ndarray, canvas_size: tuple[int, int]) -> np.ndarray:
+    """Per output tile, the canvas pixels ``cv2.remap`` (INTER_LINEAR, BORDER_REPLICATE) reads
+    for it: the integer parts of its map and one more pixel (the bilinear taps), clamped to the
+    canvas as the replicated border is."""
+    h, w = map1.shape[:2]
+    ty, tx = -(-h // TILE_PX), -(-w // TILE_PX)
+    m = np.pad(map1.astype(np.int32), ((0, ty * TILE_PX - h), (0, tx * TILE_PX - w), (0, 0)),
+               mode="edge").reshape(ty, TILE_PX, tx, TILE_PX, 2)
+    lo, hi = m.min(axis=(1, 3)), m.max(axis=(1, 3)) + 1
+    cw, ch = canvas_size
+    ext = np.stack([np.clip(lo[..., 0], 0, cw - 1), np.clip(hi[..., 0], 0, cw - 1),
+                    np.clip(lo[..., 1], 0, ch - 1), np.clip(hi[..., 1], 0, ch - 1)])
+    ext.setflags(write=False)
+    return ext
+
+
+class _NoiseStream:
+    """A camera's image noise: ``default_rng(seed)``'s normals, one frame per render. Every camera
+    of a seed draws the same sequence, so each run of an experiment drew the first run's frames
+    again: the frames drawn are kept (up to ``NOISE_BANK_BYTES`` per process) and a later camera
+    takes them, then continues from the generator's state after the last one kept."""
+
+    _bank: dict[tuple[int, float, tuple[int, ...]], tuple[list[np.ndarray], Mapping[str, Any]]] = {}
+    _bank_bytes = 0
+    _lock = threading.Lock()
+
+    def __init__(self, seed: int) -> None:
+        self._rng = np.random.default_rng(seed)
+        self._seed = seed
+        self._drawn = 0  # frames of the sequence this camera has used
+        self._own = False  # its generator is at ``_drawn`` (not yet: frames came from the bank)
+
+    def next(self, sigma: float, shape: tuple[int, ...]) -> np.ndarray:
+        """The next frame of noise [grey levels], float32, read-only."""
+        cls = _NoiseStream
+        with cls._lock:
+            key = (self._seed, sigma, shape)
+            frames, state = cls._bank.setdefault(key, ([], self._rng.bit_generator.state))
+            k = self._drawn
+            self._drawn += 1
+            if not self._own:
+                if k < len(frames):
+                    return frames[k]
+                self._rng.bit_generator.state = state  # the generator after the bank's frames
+                self._own = True
+            noise = self._rng.normal(0.0, sigma, shape).astype(np.float32)
+            noise.setflags(write=False)
+            if k == len(frames) and cls._bank_bytes + noise.nbytes <= NOISE_BANK_BYTES:
+                frames.append(noise)
+                cls._bank[key] = frames, self._rng.bit_generator.state
+                cls._bank_bytes += noise.nbytes
+            return noise
+
+
+class _Backdrop:
+    """A scene's static planes rendered once — the ideal canvas, the remapped and lit image and
+    (with blur) the blurred one — and working copies of those stages that a frame paints its
+    moving planes into; what a frame changed (``dirty``: stage, region) is put back before the
+    next."""
+
+    def __init__(self, key: tuple[object, ...], stages: list[np.ndarray]) -> None:
+        self.key = key
+        self.stages = stages
+        self.work = [s.copy() for s in stages]
+        self.dirty: list[tuple[int, Region]] = []
+
+    def restore(self) -> list[np.ndarray]:
+        for stage, region in self.dirty:
+            self.work[stage][region] = self.stages[stage][region]
+        self.dirty = []
+        return self.work
+
+
 @dataclass
 class SyntheticCamera:
-    """A perspective camera looking at the table; ``rvec``, ``tvec``: table → camera."""
+    """A perspective camera looking at the table; ``rvec``, ``tvec``: table → camera.
+
+    ``render_scene`` and ``render_world`` render the static planes (corner markers, stray
+    markers) once and then, per frame, only the pixels the robots reach through each stage;
+    ``render_planes`` renders every stage over the whole frame. Both give the same bits."""
 
     model: CameraModel
     rvec: np.ndarray
@@ -115,9 +256,11 @@ class SyntheticCamera:
         self.rvec = np.asarray(self.rvec, dtype=float).reshape(3)
         self.tvec = np.asarray(self.tvec, dtype=float).reshape(3)
         self._R, _ = cv2.Rodrigues(self.rvec)
-        self._rng = np.random.default_rng(self.options.seed)
-        self._prepare_distortion()
+        self._noise = _NoiseStream(self.options.seed)
+        self._lens = _lens_of(self.model)
         self._gain = self._lighting()
+        self._backdrop: _Backdrop | None = None
+        self._scratch: np.ndarray | None = None
 
     @classmethod
     def looking_at(cls, model: CameraModel, position_m: list[float], target_m: list[float],
@@ -135,37 +278,8 @@ class SyntheticCamera:
     def _project_ideal(self, pts_m: np.ndarray) -> np.ndarray:
         cam = np.asarray(pts_m, dtype=float) @ self._R.T + self.tvec
         uv = cam[:, :2] / cam[:, 2:3]
-        K = self._K_ideal
+        K = self._lens.K_ideal
         return np.column_stack([K[0, 0] * uv[:, 0] + K[0, 2], K[1, 1] * uv[:, 1] + K[1, 2]])
-
-    def _prepare_distortion(self) -> None:
-        m = self.model
-        K = m.camera_matrix.copy()
-        K[0, 1] = 0.0  # skew is folded into the remap (rarely non-zero)
-        self._map: tuple[np.ndarray, np.ndarray] | None = None
-        self._offset = (0, 0)
-        self._ideal_size = (m.width, m.height)
-        if not m.has_distortion() and m.camera_matrix[0, 1] == 0:
-            self._K_ideal = K
-            return
-        uu, vv = np.meshgrid(np.arange(m.width, dtype=np.float64),
-                             np.arange(m.height, dtype=np.float64))
-        pts = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
-        ideal = cv2.undistortPoints(pts, m.camera_matrix, m.dist_coeffs, P=K).reshape(-1, 2)
-        lo = np.floor(ideal.min(axis=0)) - 2
-        hi = np.ceil(ideal.max(axis=0)) + 2
-        # an ideal canvas at most half again as large as the frame on each side
-        lo = np.maximum(lo, [-0.5 * m.width, -0.5 * m.height])
-        hi = np.minimum(hi, [1.5 * m.width, 1.5 * m.height])
-        ox, oy = int(-lo[0]), int(-lo[1])
-        self._offset = (ox, oy)
-        self._ideal_size = (int(hi[0] - lo[0]), int(hi[1] - lo[1]))
-        K[0, 2] += ox
-        K[1, 2] += oy
-        self._K_ideal = K
-        mx = (ideal[:, 0] + ox).reshape(m.height, m.width).astype(np.float32)
-        my = (ideal[:, 1] + oy).reshape(m.height, m.width).astype(np.float32)
-        self._map = cv2.convertMaps(mx, my, cv2.CV_16SC2)
 
     def _lighting(self) -> np.ndarray | None:
         o = self.options
@@ -177,11 +291,12 @@ class SyntheticCamera:
         r2 = (u[None, :] ** 2 + v[:, None] ** 2) / 0.5
         return (1.0 + o.gradient * u[None, :] - o.vignette * r2).astype(np.float32)
 
-    # rendering -----------------------------------------------------------------------------
-    def _paint(self, canvas: np.ndarray, plane: Plane) -> None:
+    # rendering stages ----------------------------------------------------------------------
+    def _paint(self, canvas: np.ndarray, plane: Plane) -> Region | None:
+        """Paint ``plane`` over the ideal canvas; the region it changed (None: off the canvas)."""
         cam = plane.corners_m @ self._R.T + self.tvec
         if np.any(cam[:, 2] <= 1e-3):
-            return  # behind the camera
+            return None  # behind the camera
         quad = self._project_ideal(plane.corners_m)
         H, W = canvas.shape
         x0 = max(int(np.floor(quad[:, 0].min())) - 1, 0)
@@ -189,7 +304,7 @@ class SyntheticCamera:
         x1 = min(int(np.ceil(quad[:, 0].max())) + 2, W)
         y1 = min(int(np.ceil(quad[:, 1].max())) + 2, H)
         if x1 <= x0 or y1 <= y0:
-            return
+            return None
         ss = max(1, int(self.options.supersample))
         th, tw = plane.texture.shape
         src = np.array([[-0.5, -0.5], [tw - 0.5, -0.5], [tw - 0.5, th - 0.5], [-0.5, th - 0.5]],
@@ -208,34 +323,126 @@ class SyntheticCamera:
         roi = canvas[y0:y1, x0:x1]
         roi *= 1.0 - a
         roi += t
+        return slice(y0, y1), slice(x0, x1)
 
-    def render_planes(self, planes: list[Plane], background: float | None = None) -> np.ndarray:
-        """An 8-bit grey image of the planes, painted in the order given (far first)."""
+    def _light(self, canvas: np.ndarray, box: Region) -> np.ndarray:
+        """The output pixels ``box`` of the canvas: through the lens (remap), lighting, ×255."""
+        lens = self._lens
+        if lens.map is not None:
+            img = cv2.remap(canvas, lens.map[0][box], lens.map[1][box], cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+        else:
+            img = canvas[box]
+        if self._gain is not None:
+            img = img * self._gain[box]
+        return img * 255.0
+
+    def _output_box(self, region: Region) -> Region | None:
+        """The output pixels whose remap reads a pixel of canvas ``region`` (whole tiles)."""
+        tiles = self._lens.tiles
+        if tiles is None:
+            return region  # no remap: the canvas is the frame
+        ys, xs = region
+        x0, x1, y0, y1 = tiles
+        hit = (x0 < xs.stop) & (x1 >= xs.start) & (y0 < ys.stop) & (y1 >= ys.start)
+        rows, cols = np.flatnonzero(hit.any(axis=1)), np.flatnonzero(hit.any(axis=0))
+        if not len(rows):
+            return None
+        h, w = self.model.height, self.model.width
+        return (slice(int(rows[0]) * TILE_PX, min((int(rows[-1]) + 1) * TILE_PX, h)),
+                slice(int(cols[0]) * TILE_PX, min((int(cols[-1]) + 1) * TILE_PX, w)))
+
+    def _blur_bands(self, lit: np.ndarray, out: np.ndarray, boxes: list[Region]) -> list[Region]:
+        """Blur into ``out`` the rows of ``lit`` within the kernel's reach of ``boxes``' rows;
+        the regions written. Whole rows: cv2.GaussianBlur's results depend on a pixel's column
+        within the image it is given (SIMD lanes), not on its row."""
+        sigma = self.options.blur_sigma_px
+        reach = math.ceil(4 * sigma) + 1  # ≥ the kernel radius OpenCV picks for float images
+        h = lit.shape[0]
+        spans = sorted((max(b[0].start - reach, 0), min(b[0].stop + reach, h)) for b in boxes)
+        merged: list[list[int]] = []
+        for a, b in spans:
+            if merged and a <= merged[-1][1]:
+                merged[-1][1] = max(merged[-1][1], b)
+            else:
+                merged.append([a, b])
+        bands = []
+        for a, b in merged:
+            a0, b0 = max(a - reach, 0), min(b + reach, h)
+            out[a:b] = cv2.GaussianBlur(lit[a0:b0], (0, 0), sigma)[a - a0:b - a0]
+            bands.append((slice(a, b), slice(None)))
+        return bands
+
+    def _finish(self, img: np.ndarray) -> np.ndarray:
+        """Noise, then rounding to 8 bits (in one float buffer kept between frames: allocating
+        the intermediates cost more than the arithmetic)."""
         o = self.options
-        w, h = self._ideal_size
+        buf = self._scratch
+        if buf is None or buf.shape != img.shape:
+            self._scratch = buf = np.empty_like(img)
+        if o.noise_sigma > 0:
+            np.add(img, self._noise.next(o.noise_sigma, img.shape), out=buf)
+        else:
+            buf[...] = img
+        buf += 0.5
+        np.clip(buf, 0, 255, out=buf)
+        return buf.astype(np.uint8)
+
+    # frames --------------------------------------------------------------------------------
+    def render_planes(self, planes: list[Plane], background: float | None = None) -> np.ndarray:
+        """An 8-bit grey image of the planes, painted in the order given (far first): every
+        stage over the whole frame."""
+        o = self.options
+        w, h = self._lens.ideal_size
         canvas = np.full((h, w), o.table_grey if background is None else background,
                          dtype=np.float32)
         for plane in planes:
             self._paint(canvas, plane)
-        if self._map is not None:
-            img = cv2.remap(canvas, self._map[0], self._map[1], cv2.INTER_LINEAR,
-                            borderMode=cv2.BORDER_REPLICATE)
-        else:
-            img = canvas
-        if self._gain is not None:
-            img = img * self._gain
-        img = img * 255.0
+        img = self._light(canvas, _FULL)
         if o.blur_sigma_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), o.blur_sigma_px)
-        if o.noise_sigma > 0:
-            img = img + self._rng.normal(0.0, o.noise_sigma, img.shape).astype(np.float32)
-        return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        return self._finish(img)
 
-    def scene_planes(self, arena: Arena, poses: Mapping[str, Mapping[str, float]]) -> list[Plane]:
-        """Corner markers on the table, then each robot (disk and marker), farthest first."""
+    def _render_over(self, key: tuple[object, ...], static: Callable[[], list[Plane]],
+                     moving: list[Plane]) -> np.ndarray:
+        """``render_planes(static() + moving)``, with the static planes' stages rendered only
+        when ``key`` (what they depend on) changes."""
+        o = self.options
+        key = (*key, o.table_grey, o.supersample, o.blur_sigma_px)
+        bd = self._backdrop
+        if bd is None or bd.key != key:
+            w, h = self._lens.ideal_size
+            canvas = np.full((h, w), o.table_grey, dtype=np.float32)
+            for plane in static():
+                self._paint(canvas, plane)
+            stages = [canvas, self._light(canvas, _FULL)]
+            if o.blur_sigma_px > 0:
+                stages.append(cv2.GaussianBlur(stages[1], (0, 0), o.blur_sigma_px))
+            self._backdrop = bd = _Backdrop(key, stages)
+        work = bd.restore()
+        canvas, lit = work[0], work[1]
+        painted = [r for p in moving if (r := self._paint(canvas, p)) is not None]
+        boxes = [b for r in painted if (b := self._output_box(r)) is not None]
+        for box in boxes:
+            lit[box] = self._light(canvas, box)
+        bd.dirty = [(0, r) for r in painted] + [(1, b) for b in boxes]
+        if len(work) > 2:
+            bd.dirty += [(2, band) for band in self._blur_bands(lit, work[2], boxes)]
+        return self._finish(work[-1])
+
+    def _static_planes(self, arena: Arena,
+                       extra: Sequence[tuple[int, float, float]] = ()) -> list[Plane]:
+        """The corner markers on the table, then ``extra`` markers lying on it."""
         d = arena.dictionary_id()
         planes = [marker_plane(d, i, x, y, arena.corner_size_m, np.pi / 2, 0.0)
                   for i, (x, y) in arena.corners.items()]
+        size = min((r.size_m for r in arena.robots.values()), default=arena.corner_size_m)
+        return planes + [marker_plane(d, i, x, y, size, 0.0, 0.0) for i, x, y in extra]
+
+    def _robot_planes(self, arena: Arena,
+                      poses: Mapping[str, Mapping[str, float]]) -> list[Plane]:
+        """Each robot (disk and marker), farthest first."""
+        d = arena.dictionary_id()
         disk = _disk_alpha()
         robots = []
         for name, pose in poses.items():
@@ -250,13 +457,21 @@ class SyntheticCamera:
                          marker_corners_3d(x, y, 2 * r, th, max(z - 1e-4, 0.0)))
             robots.append((dist, [body, marker_plane(d, marker.marker_id, x, y, marker.size_m,
                                                      th, z)]))
-        for _, pl in sorted(robots, key=lambda item: -item[0]):
-            planes.extend(pl)
-        return planes
+        return [p for _, pl in sorted(robots, key=lambda item: -item[0]) for p in pl]
 
-    def render_scene(self, arena: Arena, poses: Mapping[str, Mapping[str, float]]) -> np.ndarray:
-        """One frame of the arena with robots at ``poses`` ({name: {x_m, y_m, theta_rad}})."""
-        return self.render_planes(self.scene_planes(arena, poses))
+    def scene_planes(self, arena: Arena, poses: Mapping[str, Mapping[str, float]]) -> list[Plane]:
+        """Corner markers on the table, then each robot (disk and marker), farthest first."""
+        return self._static_planes(arena) + self._robot_planes(arena, poses)
+
+    def render_scene(self, arena: Arena, poses: Mapping[str, Mapping[str, float]],
+                     extra: Sequence[tuple[int, float, float]] = ()) -> np.ndarray:
+        """One frame of the arena with robots at ``poses`` ({name: {x_m, y_m, theta_rad}});
+        ``extra``: more markers lying on the table, ``(marker_id, x_m, y_m)``."""
+        size = min((r.size_m for r in arena.robots.values()), default=arena.corner_size_m)
+        key = (arena.dictionary_id(), arena.corner_size_m, tuple(arena.corners.items()), size,
+               tuple(extra))
+        return self._render_over(key, lambda: self._static_planes(arena, extra),
+                                 self._robot_planes(arena, poses))
 
     def render_world(self, arena: Arena, world: object,
                      extra: Sequence[tuple[int, float, float]] = ()) -> np.ndarray:
@@ -265,11 +480,7 @@ class SyntheticCamera:
         robot's marker, say)."""
         plants = getattr(world, "plants", {})
         poses = {name: plant.truth() for name, plant in plants.items()}
-        planes = self.scene_planes(arena, {n: p for n, p in poses.items() if "x_m" in p})
-        size = min((r.size_m for r in arena.robots.values()), default=arena.corner_size_m)
-        planes[len(arena.corners):len(arena.corners)] = [
-            marker_plane(arena.dictionary_id(), i, x, y, size, 0.0, 0.0) for i, x, y in extra]
-        return self.render_planes(planes)
+        return self.render_scene(arena, {n: p for n, p in poses.items() if "x_m" in p}, extra)
 
 
 def charuco_plane(board: cv2.aruco.CharucoBoard, rvec: np.ndarray, tvec: np.ndarray,
