@@ -1,11 +1,12 @@
 """Bus delivery latency: a state through hil's bus against plain zenoh-python pub/sub with the
 same JSON payload, between the same sessions, interleaved (plain, hil, plain, …, 10 ms apart).
 
-hil's path: the runner's router session encodes, signs (HMAC) and puts a state; the agents'
-shared session checks the signature, decodes, hands it to the port's inbox through its link
-schedule, and the agent's ``wait_tick`` returns (then ``delivered``). The plain path: the same
-router session puts ``json.dumps`` of the same message on a key of the run; a plain subscriber
-on the same agents' session ``json.loads`` it and hands it to a queue the main thread reads.
+hil's path: the runner's router session encodes, signs (keyed BLAKE2b) and puts a state; the
+agents' shared session checks the signature, decodes, hands it to the port's inbox through its
+link schedule, and the agent's ``wait_tick`` returns (then ``delivered``). The plain path: the
+same router session puts ``json.dumps`` of the same message through a declared publisher (the
+same congestion control as hil's, BLOCK) on a key of the run; a plain subscriber on the same
+agents' session ``json.loads`` it and hands it to a queue the main thread reads.
 
 Two placements: ``in-process`` (the agents' session in this process, as in ``hil run``) and
 ``cross-process`` (the agents' session in a child process; arrival − send on the shared
@@ -28,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from benchmarks.report import emit
 from hil.bus import AgentPort, AgentSession, BusEndpoints, RunAuth, RunBus, free_port
@@ -48,10 +50,9 @@ class _Receiver:
     def __init__(self, endpoints: BusEndpoints, prefix: str) -> None:
         self.shared = AgentSession(endpoints, prefix)
         self.port = AgentPort("F", endpoints, prefix, state_inputs=("L",), session=self.shared)
-        self.plain: queue.SimpleQueue[tuple[float, dict[str, Any]]] = queue.SimpleQueue()
+        self.plain: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         self._sub = self.shared.session.declare_subscriber(
-            f"{prefix}/aux/plain", lambda s: self.plain.put(
-                (time.perf_counter(), json.loads(s.payload.to_bytes()))))
+            f"{prefix}/aux/plain", lambda s: self.plain.put(json.loads(s.payload.to_bytes())))
 
     def hil(self, k: int) -> float:
         """Arrival time of tick ``k`` through the port (minus its send time)."""
@@ -61,8 +62,9 @@ class _Receiver:
         return time.perf_counter() - float(msg["sent_s"])
 
     def plain_one(self) -> float:
-        t, msg = self.plain.get(timeout=5.0)
-        return t - float(msg["sent_s"])
+        """Arrival through the plain subscriber, when the reading thread has it (as ``hil``)."""
+        msg = self.plain.get(timeout=5.0)
+        return time.perf_counter() - float(msg["sent_s"])
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -70,10 +72,15 @@ class _Receiver:
         self.shared.close()
 
 
-def _send_pair(bus: RunBus, k: int) -> None:
+def _plain_publisher(bus: RunBus) -> Any:
+    return bus.session.declare_publisher(bus.key("aux", "plain"),
+                                         congestion_control=zenoh.CongestionControl.BLOCK)
+
+
+def _send_pair(bus: RunBus, plain: Any, k: int) -> None:
     msg = _state(k)
     msg["sent_s"] = time.perf_counter()
-    bus.session.put(bus.key("aux", "plain"), json.dumps(msg, separators=(",", ":")).encode())
+    plain.put(json.dumps(msg, separators=(",", ":")).encode())
     time.sleep(GAP_S)
     msg = _state(k)
     msg["sent_s"] = time.perf_counter()
@@ -99,7 +106,7 @@ def _lines(stream: Any, out: queue.SimpleQueue[str]) -> None:
         out.put(line)
 
 
-def in_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[float]]:
+def in_process(bus: RunBus, plain_pub: Any, n: int, rep: int) -> tuple[list[float], list[float]]:
     rx = _Receiver(bus.peer_endpoints().for_user("agent_F"), bus.prefix)
     try:
         _join(bus, rx.port.states.joined)
@@ -109,7 +116,7 @@ def in_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[float]]
             done: list[float] = []
             t = threading.Thread(target=_receive_pair, args=(rx, k, done))
             t.start()
-            _send_pair(bus, k)
+            _send_pair(bus, plain_pub, k)
             t.join()
             plain.append(done[0])
             hil.append(done[1])
@@ -118,7 +125,7 @@ def in_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[float]]
         rx.close()
 
 
-def cross_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[float]]:
+def cross_process(bus: RunBus, plain_pub: Any, n: int, rep: int) -> tuple[list[float], list[float]]:
     peer = bus.peer_endpoints().for_user("agent_F")
     assert peer.auth is not None
     spec = {"connect": peer.connect, "prefix": bus.prefix, "n": n, "first": rep * n,
@@ -132,11 +139,14 @@ def cross_process(bus: RunBus, n: int, rep: int) -> tuple[list[float], list[floa
     lines: queue.SimpleQueue[str] = queue.SimpleQueue()
     threading.Thread(target=_lines, args=(child.stdout, lines), daemon=True).start()
     _join(bus, lambda: not lines.empty())  # the child prints "joined" first
+    lines.get(timeout=30)
     for i in range(n):
-        _send_pair(bus, rep * n + i)
+        _send_pair(bus, plain_pub, rep * n + i)
+        # the child took both before the next pair (a child left behind would see the next
+        # tick ahead of its clock's window, and drop it)
+        if lines.get(timeout=30).strip() != "got":
+            raise RuntimeError("the child did not take its pair")
     out = lines.get(timeout=30)
-    while not out.startswith("{"):
-        out = lines.get(timeout=30)
     child.wait(timeout=30)
     res = json.loads(out)
     return res["plain"], res["hil"]
@@ -157,6 +167,7 @@ def _child() -> None:
         for i in range(spec["n"]):
             plain.append(rx.plain_one())
             hil.append(rx.hil(spec["first"] + i))
+            print("got", flush=True)
         print(json.dumps({"plain": plain, "hil": hil}), flush=True)
     finally:
         rx.close()
@@ -177,9 +188,10 @@ def main() -> None:
         return
     rows, detail = [], []
     with RunBus("hil/bench", BusEndpoints(listen=[f"tcp/127.0.0.1:{free_port()}"])) as bus:
+        plain_pub = _plain_publisher(bus)
         for place, fn in (("in-process", in_process), ("cross-process", cross_process)):
-            reps = [fn(bus, args.samples, r + (0 if place == "in-process" else args.reps))
-                    for r in range(args.reps)]
+            first = 0 if place == "in-process" else args.reps
+            reps = [fn(bus, plain_pub, args.samples, first + r) for r in range(args.reps)]
             r50 = [_pct(h, 50) / _pct(p, 50) for p, h in reps]
             r99 = [_pct(h, 99) / _pct(p, 99) for p, h in reps]
             plain = [x for p, _ in reps for x in p]

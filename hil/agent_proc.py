@@ -345,14 +345,14 @@ class _Answerer:
 
     def __init__(self, shared: AgentSession, ports: Mapping[str, AgentPort],
                  prefix: str) -> None:
-        self.ports = ports
-        self._keys = {r: f"{prefix}/want/{r}" for r in ports}
-        self._pubs = {r: shared.publisher(key) for r, key in self._keys.items()}
+        keys = {r: f"{prefix}/want/{r}" for r in ports}
+        self._pubs = {r: (shared.publisher(key), ports[r].endpoints.signer(key))
+                      for r, key in keys.items()}
 
     def put(self, robot: str, msg: Mapping[str, Any]) -> None:
+        pub, sign = self._pubs[robot]
         payload = encode(msg)
-        self._pubs[robot].put(payload, attachment=self.ports[robot].endpoints.sign(
-            self._keys[robot], payload))
+        pub.put(payload, attachment=sign(payload))
 
 
 def _join(ticks: queue.Queue[dict[str, Any]], ports: Mapping[str, AgentPort],

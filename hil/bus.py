@@ -27,12 +27,17 @@ tried on loopback (tests/test_bus_security.py):
   lets the *recorder* user subscribe to ``<prefix>/**`` and put nothing; the *agent* user
   subscribe to ``<prefix>/state/*`` and ``<prefix>/aux/*`` and put only ``<prefix>/aux/*``.
   States, commands, events and link statistics are put by the router's own session only.
-* Robot names are not known when the router opens, and an ACL cannot change at run time, so
-  "an agent publishes only its own robot's aux" is enforced in the receiving port: every sample
-  carries an HMAC-SHA256 (per-run key, per publisher: ``runner`` for states, ``agent_<robot>`` for
-  ``aux/<robot>``) in its Zenoh attachment. ``AgentPort`` drops a sample whose signature is
-  missing or wrong, a sample that is not JSON, and a sample whose tick is ahead of the tick the
-  run's clock allows; each is counted and kept for ``AgentPort.drain_rejections()``.
+* The router's own keys (states, commands, events, link statistics, the tick barrier) need
+  nothing more: no client may put them, so what arrives on them came from the router's own
+  session (an agent process trusts the same). But robot names are not known when the router
+  opens, and an ACL cannot change at run time, so "an agent publishes only its own robot's
+  aux" is enforced in the receiving port: every aux sample (and an agent process's answer)
+  carries a MAC in its Zenoh attachment: keyed BLAKE2b, 128 bits, with a key per run and
+  publisher (``agent_<robot>``). BLAKE2b's keyed mode is a MAC by design (RFC 7693) and costs a
+  third of HMAC-SHA256 through OpenSSL here (11 µs against 34 µs a sample, cold cache).
+  ``AgentPort`` drops a sample whose signature is missing or wrong, a sample that is not JSON,
+  and a sample whose tick is ahead of the tick the run's clock allows; each is counted and
+  kept for ``AgentPort.drain_rejections()``.
 
 Several hosts: mutual TLS from the lab file
 -------------------------------------------
@@ -76,10 +81,12 @@ import numpy as np
 import zenoh
 
 from hil.errors import HilError
+from hil.gate import Gate
 
 Message = dict[str, Any]
 
-#: Identity that signs what the runner's own session puts (states, commands, events, stats).
+#: The runner's own session (states, commands, events, stats): unsigned, as no client may put
+#: those keys.
 RUNNER = "runner"
 #: Kept rejection details per port (beyond, only counted).
 MAX_REJECTION_DETAILS = 256
@@ -101,8 +108,23 @@ def _signing_key(secret: bytes, identity: str) -> bytes:
     return hmac.new(secret, identity.encode(), hashlib.sha256).digest()
 
 
+def _bound_mac(key: bytes, key_expr: str) -> Callable[[bytes], bytes]:
+    """The MAC of a payload put on ``key_expr``, key and key expression bound once."""
+    head = key_expr.encode() + b"\0"
+    blake2b = hashlib.blake2b
+    return lambda payload: blake2b(head + payload, key=key, digest_size=16).digest()
+
+
 def _mac(key: bytes, key_expr: str, payload: bytes) -> bytes:
-    return hmac.new(key, key_expr.encode() + b"\0" + payload, hashlib.sha256).digest()[:16]
+    return _bound_mac(key, key_expr)(payload)
+
+
+Signer = Callable[[bytes], bytes | None]
+
+
+def _signer(key: bytes | None, key_expr: str) -> Signer:
+    """A publisher's attachments (None: the router's own keys, or an open run)."""
+    return (lambda payload: None) if key is None else _bound_mac(key, key_expr)
 
 
 @dataclass(frozen=True)
@@ -184,14 +206,21 @@ class BusEndpoints:
         user, password = self.auth.logins[role]
         return replace(self, user=user, password=password, identity=identity)
 
-    def sign(self, key_expr: str, payload: bytes) -> bytes | None:
-        """The attachment for a sample this session puts (None without run credentials)."""
-        if self.identity is None:
+    def _key(self) -> bytes | None:
+        if self.identity in (None, RUNNER):  # the router's own keys: its ACL vouches for them
             return None
         if self.auth is None:
-            key = self.own_keys.get(self.identity)
-            return None if key is None else _mac(key, key_expr, payload)
-        return self.auth.sign(self.identity, key_expr, payload)
+            return self.own_keys.get(self.identity)
+        return self.auth.signing_key(self.identity)
+
+    def sign(self, key_expr: str, payload: bytes) -> bytes | None:
+        """The attachment for a sample this session puts (None without run credentials)."""
+        key = self._key()
+        return None if key is None else _mac(key, key_expr, payload)
+
+    def signer(self, key_expr: str) -> Signer:
+        """``sign`` for one key expression, its key looked up once (for a publisher)."""
+        return _signer(self._key(), key_expr)
 
 
 def expected_publisher(prefix: str, key_expr: str) -> str | None:
@@ -207,18 +236,33 @@ def expected_publisher(prefix: str, key_expr: str) -> str | None:
     return None
 
 
-def check_sample(endpoints: BusEndpoints, prefix: str, key_expr: str, payload: bytes,
-                 attachment: bytes | None) -> str | None:
-    """Why a received sample is not the run's (``None`` when it is, or the run is open)."""
+Check = Callable[[bytes, bytes | None], str | None]
+
+
+def sample_check(endpoints: BusEndpoints, prefix: str, key_expr: str) -> Check:
+    """Why a sample of ``key_expr`` is not the run's (``None`` when it is, or the run is open),
+    its publisher and key found once (for a subscriber of one key)."""
     if endpoints.auth is None:
-        return None
+        return lambda payload, attachment: None
     who = expected_publisher(prefix, key_expr)
     if who is None:
-        return f"{key_expr}: not a key of this run"
-    if not endpoints.auth.valid(who, key_expr, payload, attachment):
-        return f"{key_expr}: not signed by {who}" + (" (no signature)" if attachment is None
-                                                      else "")
-    return None
+        return lambda payload, attachment: f"{key_expr}: not a key of this run"
+    if who == RUNNER:  # no client may put these (the router's ACL): they are the router's
+        return lambda payload, attachment: None
+    sign = _bound_mac(endpoints.auth.signing_key(who), key_expr)
+    compare = hmac.compare_digest
+
+    def check(payload: bytes, attachment: bytes | None) -> str | None:
+        if attachment is None:
+            return f"{key_expr}: not signed by {who} (no signature)"
+        return None if compare(attachment, sign(payload)) else f"{key_expr}: not signed by {who}"
+    return check
+
+
+def check_sample(endpoints: BusEndpoints, prefix: str, key_expr: str, payload: bytes,
+                 attachment: bytes | None) -> str | None:
+    """``sample_check`` of one sample (a subscriber of many keys: the recorder's tap)."""
+    return sample_check(endpoints, prefix, key_expr)(payload, attachment)
 
 
 def zenoh_config(endpoints: BusEndpoints) -> zenoh.Config:
@@ -303,8 +347,11 @@ def _connectable(endpoint: str) -> str:
     return f"{proto}/{_host_of(endpoint)}:{port}"
 
 
+_encode = json.JSONEncoder(separators=(",", ":"), allow_nan=True).encode  # built once
+
+
 def encode(msg: Mapping[str, Any]) -> bytes:
-    return json.dumps(msg, separators=(",", ":"), allow_nan=True).encode()
+    return _encode(msg).encode()
 
 
 def decode(payload: bytes) -> Message:
@@ -339,7 +386,9 @@ class LinkSchedule:
 
     def push(self, msg: Message) -> None:
         self.received += 1
-        self.last_tick = max(self.last_tick, int(msg.get("tick", -1)))
+        tick = msg["tick"]  # an int: vetted on arrival
+        if tick > self.last_tick:
+            self.last_tick = tick
         if self.drop > 0 and self._rng.random() < self.drop:
             self.dropped += 1
             return
@@ -438,7 +487,7 @@ class Inbox:
                  rejections: Rejections | None = None, lock: threading.Lock | None = None,
                  ) -> None:
         self.schedules = dict(schedules)
-        self._cond = threading.Condition(lock or threading.Lock())
+        self._gate = Gate(lock)
         self._hello: set[str] = set()
         self._guard = guard
         self.rejections = rejections if rejections is not None else Rejections()
@@ -453,14 +502,13 @@ class Inbox:
 
     def take(self, src: str, msg: Message | None, why: str | None, kind: str) -> None:
         """A vetted sample (``vet``): rejected with ``why``, a hello, held, or scheduled."""
-        with self._cond:
+        with self._gate:
             if why is not None or msg is None:
                 self.rejections.add(kind, why or "")
             elif msg.get("hello"):
                 self._hello.add(src)  # join handshake, not a sample
             else:
                 self._window_take(src, msg)
-            self._cond.notify_all()
 
     def _window_take(self, src: str, msg: Message) -> None:
         tick = msg["tick"]
@@ -480,7 +528,7 @@ class Inbox:
 
     def joined(self) -> bool:
         """True once a hello from every source arrived (its subscription is live)."""
-        with self._cond:
+        with self._gate:
             return self._hello >= set(self.schedules)
 
     def _open_window(self, tick: int) -> None:
@@ -497,18 +545,20 @@ class Inbox:
         """Block until every source (but ``ignore``: agents known dead) has *received* ``tick``
         (lockstep); return the late ones."""
         skip = set(ignore)
+        waited = [sch for s, sch in self.schedules.items() if s not in skip]
 
-        def missing() -> list[str]:
-            return [s for s, sch in self.schedules.items()
-                    if sch.last_tick < tick and s not in skip]
+        def arrived() -> bool:  # tested by the receiving thread after each sample
+            return all(sch.last_tick >= tick for sch in waited)
 
-        with self._cond:
+        with self._gate:
             self._open_window(tick)
-            self._cond.wait_for(lambda: not missing(), timeout=timeout_s)
-            return missing()
+            if self._gate.wait_for(arrived, timeout=timeout_s):
+                return []
+            return [s for s, sch in self.schedules.items()
+                    if s not in skip and sch.last_tick < tick]
 
     def delivered(self, now_s: float) -> dict[str, Message]:
-        with self._cond:
+        with self._gate:
             out = {}
             for src, sch in self.schedules.items():
                 msg = sch.delivered(now_s)
@@ -626,18 +676,19 @@ class RunBus:
     def key(self, kind: str, robot: str | None = None) -> str:
         return f"{self.prefix}/{kind}" + (f"/{robot}" if robot else "")
 
-    def publisher(self, key: str) -> Any:
-        pub = self._publishers.get(key)
-        if pub is None:
+    def _publisher(self, key: str) -> tuple[Any, Signer]:
+        entry = self._publishers.get(key)
+        if entry is None:
             # BLOCK, not the default DROP: a slow recorder must not lose samples silently
-            pub = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK)
-            self._publishers[key] = pub
-        return pub
+            entry = self._publishers[key] = (self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK),
+                self.endpoints.signer(key))
+        return entry
 
     def put(self, key: str, msg: Mapping[str, Any]) -> None:
+        pub, sign = self._publisher(key)
         payload = encode(msg)
-        self.publisher(key).put(payload, attachment=self.endpoints.sign(key, payload))
+        pub.put(payload, attachment=sign(payload))
 
     def check(self, sample: zenoh.Sample) -> str | None:
         """Why ``sample`` is not one of this run's (None when it is): for the recorder's tap."""
@@ -649,7 +700,7 @@ class RunBus:
             return
         self._closed = True
         try:
-            for pub in self._publishers.values():
+            for pub, _ in self._publishers.values():
                 pub.undeclare()
             self.session.close()
         finally:
@@ -691,13 +742,16 @@ class AgentSession:
                 self._subs.append(self.session.declare_subscriber(key, self._fan_out(key)))
 
     def _fan_out(self, key: str) -> Callable[[zenoh.Sample], None]:
+        # a subscription of one key: its samples' key is that key, and so is their publisher
+        check = sample_check(self.endpoints, self.prefix, key)
+        readers = self._readers
+
         def callback(sample: zenoh.Sample) -> None:
-            payload, attachment = sample.payload.to_bytes(), _attachment(sample)
-            key_expr = str(sample.key_expr)
-            why = check_sample(self.endpoints, self.prefix, key_expr, payload, attachment)
-            msg, why, kind = vet(key_expr, payload, key_expr, why)
-            for inbox, src in self._readers.get(key, ()):
-                inbox.take(src, None if msg is None else dict(msg), why, kind)
+            payload = sample.payload.to_bytes()
+            msg, why, kind = vet(key, payload, key, check(payload, _attachment(sample)))
+            for i, (inbox, src) in enumerate(readers.get(key, ())):
+                # each reading port its own copy (the first takes the decoded one)
+                inbox.take(src, msg if i == 0 or msg is None else dict(msg), why, kind)
         return callback
 
     def publisher(self, key: str) -> Any:
@@ -757,6 +811,7 @@ class AgentPort:
                     self.shared.read(kind, src, inbox)
             self._aux_key = f"{self.prefix}/aux/{robot}"
             self._pub_aux = self.shared.publisher(self._aux_key)
+            self._sign_aux = self.endpoints.signer(self._aux_key)
             # the agent's liveliness: gone when its process dies (or the agent is killed)
             self._token: Any = self.shared.session.liveliness().declare_token(
                 f"{self.prefix}/alive/{robot}")
@@ -783,7 +838,7 @@ class AgentPort:
 
     def publish_aux(self, msg: Mapping[str, Any]) -> None:
         payload = encode(msg)
-        self._pub_aux.put(payload, attachment=self.endpoints.sign(self._aux_key, payload))
+        self._pub_aux.put(payload, attachment=self._sign_aux(payload))
 
     def restore_liveliness(self) -> None:
         """The agent is back (the end of a ``killed_agent`` fault): its token again."""

@@ -46,6 +46,7 @@ from hil.device_io import DeviceIO
 from hil.errors import ConfigError, HilError
 from hil.experiment import Experiment
 from hil.faults import DEVICE_FAULTS, FaultPlan, FaultSection
+from hil.gate import Gate
 from hil.lab import Lab, load_lab
 from hil.pose_sources import PoseContext, PoseSpec, checked, lab_pose_source
 from hil.recorder import RunRecorder, read_run
@@ -117,7 +118,7 @@ class _Tap:
         self._check = check
         self.rejections: list[str] = []  # samples that are not the run's: events, not data
         self.session = zenoh.open(zenoh_config(endpoints))
-        self._cond = threading.Condition()
+        self._gate = Gate()
         self._pending: list[tuple[str, dict[str, Any], bytes]] = []
         self._counts: dict[tuple[str, int], int] = {}
         self.hello: set[str] = set()
@@ -126,7 +127,7 @@ class _Tap:
     def _on_sample(self, sample: zenoh.Sample) -> None:
         reason = self._check(sample)
         if reason is not None:
-            with self._cond:
+            with self._gate:
                 self.rejections.append(f"{sample.key_expr}: {reason}")
             return
         kind = str(sample.key_expr)[len(self.prefix) + 1:].split("/", 1)[0]
@@ -134,14 +135,13 @@ class _Tap:
             return  # the agent processes' barrier: the command rows record what was asked
         raw = sample.payload.to_bytes()
         msg = decode(raw)
-        with self._cond:
+        with self._gate:
             if msg.get("hello"):
                 self.hello.add(f"{kind}/{msg.get('robot', '')}")
             else:
                 self._pending.append((kind, msg, raw))
                 key = (kind, int(msg.get("tick", -1)))
                 self._counts[key] = self._counts.get(key, 0) + 1
-            self._cond.notify_all()
 
     def wait_all(self, sent: Mapping[int, Mapping[str, int]], timeout_s: float) -> bool:
         """Wait until every message counted in ``sent`` (tick → kind → n) has arrived (the
@@ -150,25 +150,25 @@ class _Tap:
             return all(self._counts.get((kind, tick), 0) >= n
                        for tick, kinds in sent.items() for kind, n in kinds.items())
 
-        with self._cond:
-            return self._cond.wait_for(done, timeout=timeout_s)
+        with self._gate:
+            return self._gate.wait_for(done, timeout=timeout_s)
 
     def wait_counts(self, tick: int, expected: Mapping[str, int], timeout_s: float) -> bool:
         def done() -> bool:
             return all(self._counts.get((k, tick), 0) >= n for k, n in expected.items())
 
-        with self._cond:
-            return self._cond.wait_for(done, timeout=timeout_s)
+        with self._gate:
+            return self._gate.wait_for(done, timeout=timeout_s)
 
     def drain_rejections(self) -> list[str]:
-        with self._cond:
+        with self._gate:
             out, self.rejections = self.rejections, []
         return out
 
     def drain(self, upto: int | None = None) -> list[tuple[str, dict[str, Any], bytes]]:
         """Received messages (kind, decoded, the bytes as received) in a deterministic order
         (tick, kind, robot, sequence); with ``upto``, only those of ticks up to it."""
-        with self._cond:
+        with self._gate:
             if upto is None:
                 items, self._pending = self._pending, []
             else:
