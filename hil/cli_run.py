@@ -10,7 +10,15 @@ from typing import TYPE_CHECKING, Any
 
 from hil.errors import HilError
 from hil.foxglove_channels import DEFAULT_LIVE
-from hil.run_many import Done, Job, exit_code, run_experiment, run_pool, study_of
+from hil.run_many import (
+    Done,
+    Job,
+    estimated_cost_s,
+    exit_code,
+    run_experiment,
+    run_pool,
+    study_of,
+)
 
 if TYPE_CHECKING:
     from hil.experiment import Experiment
@@ -145,7 +153,8 @@ def _job(args: argparse.Namespace, exp: Experiment, n_experiments: int, n_worker
                          live=args.live, agents=args.agents,
                          agent_processes=args.agent_processes,
                          join_timeout_s=args.join_timeout, bus_watch=args.bus_watch)
-    return Job(path=exp.path, study=study_of(exp), options=options, plots=not args.no_plots)
+    return Job(path=exp.path, study=study_of(exp), options=options, plots=not args.no_plots,
+               cost_s=estimated_cost_s(exp))
 
 
 def _run_all(args: argparse.Namespace, experiments: list[Experiment], n_workers: int) -> int:

@@ -9,7 +9,6 @@ started are not run. A worker whose command dies (SIGKILL) interrupts its run th
 
 from __future__ import annotations
 
-import math
 import os
 import signal
 import threading
@@ -41,6 +40,8 @@ class Job:
     study: tuple[str, str]
     options: RunOptions
     plots: bool = True
+    #: ``estimated_cost_s`` of the experiment: the pool starts the costliest first.
+    cost_s: float = 0.0
 
 
 @dataclass
@@ -58,6 +59,15 @@ def exit_code(summary: dict[str, Any]) -> int:
     if summary["status"] != "completed":
         return 1
     return 0 if all(c["passed"] for c in summary["checks"]) else 1
+
+
+def estimated_cost_s(exp: Experiment) -> float:
+    """A rough cost of ``exp`` [CPU s], known before anything has run: per run 0.4 s (bus,
+    devices, scoring, plots), per period 0.5 ms and 0.75 ms per robot, and 35 ms per camera
+    frame rendered and tracked (fitted to the main command's experiments on the sim backend)."""
+    per_tick = 0.5e-3 + 0.75e-3 * len(exp.setup.robots) + \
+        (35e-3 if exp.pose.kind.name == "camera" else 0.0)
+    return len(exp.study.runs()) * (0.4 + exp.setup.ticks * per_tick)
 
 
 def study_of(exp: Experiment) -> tuple[str, str]:
@@ -180,8 +190,8 @@ def run_pool(jobs: Sequence[Job], n_workers: int,
 
     ctx = multiprocessing.get_context("spawn")
     stop = ctx.Event()
-    # the longest first, so that no long one starts last; printed in the order given
-    order = sorted(range(len(jobs)), key=lambda i: -_earlier_wall_time(jobs[i].options.out))
+    # the costliest first (LPT), so that no long one starts last; printed in the order given
+    order = sorted(range(len(jobs)), key=lambda i: -jobs[i].cost_s)
     futures: list[Future[Done | None]] = []  # filled before any job can start
     with _forwarding(futures, stop) as signalled, \
             ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_worker_init,
@@ -200,17 +210,6 @@ def run_pool(jobs: Sequence[Job], n_workers: int,
                 raise
             on_done(i, done)
     return signalled.is_set()
-
-
-def _earlier_wall_time(out: Path) -> float:
-    """The runs' wall time in the summary of the result being replaced (inf: none there)."""
-    import json
-
-    try:
-        runs = json.loads((out / "summary.json").read_text(encoding="utf-8"))["runs"]
-        return float(sum(r["wall_time_s"] for r in runs))
-    except (OSError, ValueError, KeyError, TypeError):
-        return math.inf
 
 
 def _stop_rest_after(fut: Future[Done | None], futures: list[Future[Done | None]],
