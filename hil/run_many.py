@@ -9,8 +9,10 @@ started are not run. A worker whose command dies (SIGKILL) interrupts its run th
 
 from __future__ import annotations
 
+import atexit
 import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import CancelledError, Future
@@ -134,6 +136,16 @@ def _worker_init(stop: _Flag) -> None:
     for name in ("SIGINT", "SIGTERM", "SIGHUP"):
         signal.signal(getattr(signal, name), _on_signal)
     threading.Thread(target=_watch_parent, daemon=True, name="hil-run-parent-watch").start()
+    atexit.register(_leave)
+
+
+def _leave() -> None:
+    """A worker's exit, once the pool is shut down (its results sent, its files closed): at
+    once, without the interpreter's teardown of what its runs and plots left (≈0.5 s per
+    experiment it ran), for which the command waits before it writes the index."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _watch_parent(grace_s: float = 60.0) -> None:
