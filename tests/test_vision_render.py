@@ -99,3 +99,17 @@ def test_noise_bank_replays_and_continues_the_generator(monkeypatch) -> None:
         for k in range(6):
             assert np.array_equal(stream.next(2.0, shape), expected[k]), k
     assert len(synthetic._NoiseStream._bank[(11, 2.0, shape)][0]) == 3
+
+
+def test_noise_bank_follows_a_changed_sigma(monkeypatch) -> None:
+    """A camera whose noise sigma changes mid-sequence keeps drawing the seed's sequence."""
+    monkeypatch.setattr(synthetic._NoiseStream, "_bank", {})
+    monkeypatch.setattr(synthetic._NoiseStream, "_bank_bytes", 0)
+    shape = (8, 8)
+    rng = np.random.default_rng(5)
+    expected = [rng.normal(0.0, s, shape).astype(np.float32) for s in (1.0, 1.0, 3.0, 3.0)]
+    synthetic._NoiseStream(5).next(1.0, shape)  # the bank holds frame 0 at sigma 1
+    for _ in range(2):
+        stream = synthetic._NoiseStream(5)
+        for k, s in enumerate((1.0, 1.0, 3.0, 3.0)):
+            assert np.array_equal(stream.next(s, shape), expected[k]), k

@@ -7,6 +7,10 @@ distortion is then applied by remapping the ideal image through ``cv2.undistortP
 output pixel, followed by optional lighting gradient and vignetting, Gaussian blur and noise.
 Poses come from a ``sim_backends.base.World`` (each plant's ``truth()``: robot centre
 ``x_m, y_m``, ``theta_rad``), which is where the robot's marker sits.
+
+A scene's frames (``render_scene``, ``render_world``) render its static planes once and then only
+the pixels the robots reach through each stage, with the same bits as rendering every stage over
+the whole frame (``render_planes``; tests/test_vision_render.py).
 """
 
 from __future__ import annotations
@@ -185,10 +189,13 @@ def _tile_extents(map1: np.ndarray, canvas_size: tuple[int, int]) -> np.ndarray:
 class _NoiseStream:
     """A camera's image noise: ``default_rng(seed)``'s normals, one frame per render. Every camera
     of a seed draws the same sequence, so each run of an experiment drew the first run's frames
-    again: the frames drawn are kept (up to ``NOISE_BANK_BYTES`` per process) and a later camera
-    takes them, then continues from the generator's state after the last one kept."""
+    again: the frames drawn are kept (up to ``NOISE_BANK_BYTES`` per process), with the
+    generator's state after each, and a later camera takes them, then continues from the state
+    after the last one it took."""
 
-    _bank: dict[tuple[int, float, tuple[int, ...]], tuple[list[np.ndarray], Mapping[str, Any]]] = {}
+    #: (seed, sigma, frame shape) → the sequence's first frames and the state after each
+    _bank: dict[tuple[int, float, tuple[int, ...]],
+                tuple[list[np.ndarray], list[Mapping[str, Any]]]] = {}
     _bank_bytes = 0
     _lock = threading.Lock()
 
@@ -196,26 +203,27 @@ class _NoiseStream:
         self._rng = np.random.default_rng(seed)
         self._seed = seed
         self._drawn = 0  # frames of the sequence this camera has used
-        self._own = False  # its generator is at ``_drawn`` (not yet: frames came from the bank)
+        #: where its generator should be, when the last frames came from the bank (else None)
+        self._behind: Mapping[str, Any] | None = None
 
     def next(self, sigma: float, shape: tuple[int, ...]) -> np.ndarray:
         """The next frame of noise [grey levels], float32, read-only."""
         cls = _NoiseStream
         with cls._lock:
-            key = (self._seed, sigma, shape)
-            frames, state = cls._bank.setdefault(key, ([], self._rng.bit_generator.state))
+            frames, after = cls._bank.setdefault((self._seed, sigma, shape), ([], []))
             k = self._drawn
             self._drawn += 1
-            if not self._own:
-                if k < len(frames):
-                    return frames[k]
-                self._rng.bit_generator.state = state  # the generator after the bank's frames
-                self._own = True
+            if k < len(frames):
+                self._behind = after[k]
+                return frames[k]
+            if self._behind is not None:
+                self._rng.bit_generator.state = self._behind
+                self._behind = None
             noise = self._rng.normal(0.0, sigma, shape).astype(np.float32)
             noise.setflags(write=False)
             if k == len(frames) and cls._bank_bytes + noise.nbytes <= NOISE_BANK_BYTES:
                 frames.append(noise)
-                cls._bank[key] = frames, self._rng.bit_generator.state
+                after.append(self._rng.bit_generator.state)
                 cls._bank_bytes += noise.nbytes
             return noise
 
