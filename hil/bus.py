@@ -5,10 +5,13 @@ controllers), ``<prefix>/cmd/<robot>``, ``<prefix>/event``, ``<prefix>/link_stat
 Payloads are JSON objects carrying ``robot``, ``tick`` and ``t_s`` beside the quantities
 (Python floats round-trip exactly in JSON, so the bus does not perturb a seeded run).
 
-Each agent has its own session and subscribes only to the robots it reads. What it *receives*
-goes through a per-link schedule kept by the run's clock (delay, jitter, drop), so P2's τ and
-P4's random update times are delivered by the bus, never faked inside a controller.
-Callbacks run on Zenoh's threads: they only append to a buffer under a lock and notify.
+One Zenoh session per process: in ``hil run`` the runner's own (its router) carries its inline
+agents' subscriptions and the recorder's tap, so what it puts reaches them without a TCP hop;
+an agent process (``hil agent``) has one client session for all its agents. Each agent
+subscribes only to the robots it reads, and what it *receives* goes through a per-link schedule
+kept by the run's clock (delay, jitter, drop), so P2's τ and P4's random update times are
+delivered by the bus, never faked inside a controller. Callbacks run on Zenoh's threads: they
+only take the sample under a lock, and wake a waiting agent once its tick is complete.
 
 A closed bus
 ------------
@@ -714,7 +717,8 @@ class RunBus:
 
 
 class AgentSession:
-    """The Zenoh session of every agent in one process (one login: the ACL's agent user).
+    """The Zenoh session of every agent in one process (an agent process's client, with its
+    login; in ``hil run``, the runner's own session).
 
     One subscriber per key read by any of its agents: a sample is checked (signature) and
     decoded once, then each reading port's inbox takes its own copy. Each port keeps its own
@@ -723,14 +727,19 @@ class AgentSession:
     grow with the keys, not with the square of the sessions.
     """
 
-    def __init__(self, endpoints: BusEndpoints, prefix: str) -> None:
+    def __init__(self, endpoints: BusEndpoints, prefix: str, *,
+                 session: Any | None = None) -> None:
         self.prefix = prefix.rstrip("/")
         self.endpoints = endpoints.for_user("agent_session") if endpoints.auth else endpoints
         self._readers: dict[str, tuple[tuple[Inbox, str], ...]] = {}
         self._subs: list[Any] = []
         self._lock = threading.Lock()
         self._closed = False
-        self.session = zenoh.open(zenoh_config(self.endpoints))
+        # the runner's own session for its inline agents (one session per process: samples
+        # between them stay in the process, no TCP hop); that session is not closed here
+        self._own = session is None
+        self.session = zenoh.open(zenoh_config(self.endpoints)) if session is None \
+            else session
 
     def read(self, kind: str, src: str, inbox: Inbox) -> None:
         """Deliver ``<prefix>/<kind>/<src>`` to ``inbox`` (as source ``src``)."""
@@ -764,7 +773,8 @@ class AgentSession:
         self._closed = True
         for sub in self._subs:
             sub.undeclare()
-        self.session.close()
+        if self._own:
+            self.session.close()
 
     def __enter__(self) -> AgentSession:
         return self

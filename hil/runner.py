@@ -110,19 +110,19 @@ class RunOutcome:
 
 
 class _Tap:
-    """The recorder's own bus session: everything under the run prefix, counted per tick."""
+    """The recorder's subscription to everything under the run prefix, counted per tick, on
+    the runner's own session (local delivery: nothing the runner puts crosses TCP to it)."""
 
-    def __init__(self, endpoints: BusEndpoints, prefix: str,
+    def __init__(self, session: Any, prefix: str,
                  check: Callable[[zenoh.Sample], str | None]) -> None:
         self.prefix = prefix
         self._check = check
         self.rejections: list[str] = []  # samples that are not the run's: events, not data
-        self.session = zenoh.open(zenoh_config(endpoints))
         self._gate = Gate()
         self._pending: list[tuple[str, dict[str, Any], bytes]] = []
         self._counts: dict[tuple[str, int], int] = {}
         self.hello: set[str] = set()
-        self._sub = self.session.declare_subscriber(f"{prefix}/**", self._on_sample)
+        self._sub = session.declare_subscriber(f"{prefix}/**", self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         reason = self._check(sample)
@@ -180,7 +180,6 @@ class _Tap:
 
     def close(self) -> None:
         self._sub.undeclare()
-        self.session.close()
 
 
 class _Interrupt:
@@ -453,7 +452,7 @@ class Runner:
                                        bus.control_endpoints()):
             stack.callback(path.unlink, missing_ok=True)
         peer = bus.peer_endpoints()
-        tap = _Tap(peer, prefix, bus.check)
+        tap = _Tap(bus.session, prefix, bus.check)
         stack.callback(tap.close)
         bus.watch_liveliness()
         ports: dict[str, AgentPort] = {}
@@ -473,7 +472,7 @@ class Runner:
                       f"<a copy of {joins[0].parent}/R.json> --connect tcp/<this host>:<port>)",
                       file=sys.stderr, flush=True)
         else:
-            ports = self._open_ports(stack, agents, peer, prefix)
+            ports = self._open_ports(stack, agents, bus, peer, prefix)
             self._host = AgentHost(agents, ports, self.faults)
         self._join(bus, tap, agents, ports)
         for agent in agents:
@@ -536,12 +535,12 @@ class Runner:
         outcome.paper = self.exp.study.paper_values(spec)
         return outcome
 
-    def _open_ports(self, stack: ExitStack, agents: list[AgentLogic], peer: BusEndpoints,
-                    prefix: str) -> dict[str, AgentPort]:
+    def _open_ports(self, stack: ExitStack, agents: list[AgentLogic], bus: RunBus,
+                    peer: BusEndpoints, prefix: str) -> dict[str, AgentPort]:
         """Each agent's bus port, subscribed to its inputs through its links' schedules; the
-        agents of this process share one Zenoh session (closed after their ports)."""
+        agents of this process share the runner's own Zenoh session."""
         ports: dict[str, AgentPort] = {}
-        shared = AgentSession(peer, prefix)
+        shared = AgentSession(peer, prefix, session=bus.session)
         stack.callback(shared.close)
         for agent in agents:
             links = {src: asdict(self.exp.link(src, agent.robot))
