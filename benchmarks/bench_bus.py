@@ -8,9 +8,9 @@ same router session puts ``json.dumps`` of the same message through a declared p
 same congestion control as hil's, BLOCK) on a key of the run; a plain subscriber on the same
 agents' session ``json.loads`` it and hands it to a queue the main thread reads.
 
-Two placements: ``in-process`` (the agents' session in this process, as in ``hil run``) and
-``cross-process`` (the agents' session in a child process; arrival − send on the shared
-monotonic clock). Each placement runs ``--reps`` repetitions; the table gives p50/p99 per path
+Two placements: ``in-process`` (the agents on the runner's own session, as ``hil run``'s inline
+agents: both paths are local deliveries) and ``cross-process`` (the agents' client session in a
+child process, as ``hil agent``; arrival − send on the shared monotonic clock). Each placement runs ``--reps`` repetitions; the table gives p50/p99 per path
 and the ratio hil/plain per repetition, with its spread (min–max over repetitions).
 
 Run: ``.venv/bin/python -m benchmarks.bench_bus [--samples 200] [--reps 3]``.
@@ -47,8 +47,8 @@ def _state(k: int) -> dict[str, Any]:
 class _Receiver:
     """The agents' side: a hil port reading L and a plain subscriber of ``<prefix>/aux/plain``."""
 
-    def __init__(self, endpoints: BusEndpoints, prefix: str) -> None:
-        self.shared = AgentSession(endpoints, prefix)
+    def __init__(self, endpoints: BusEndpoints, prefix: str, session: Any = None) -> None:
+        self.shared = AgentSession(endpoints, prefix, session=session)
         self.port = AgentPort("F", endpoints, prefix, state_inputs=("L",), session=self.shared)
         self.plain: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
         self._sub = self.shared.session.declare_subscriber(
@@ -107,7 +107,7 @@ def _lines(stream: Any, out: queue.SimpleQueue[str]) -> None:
 
 
 def in_process(bus: RunBus, plain_pub: Any, n: int, rep: int) -> tuple[list[float], list[float]]:
-    rx = _Receiver(bus.peer_endpoints().for_user("agent_F"), bus.prefix)
+    rx = _Receiver(bus.peer_endpoints().for_user("agent_F"), bus.prefix, bus.session)
     try:
         _join(bus, rx.port.states.joined)
         plain, hil = [], []

@@ -84,7 +84,6 @@ import numpy as np
 import zenoh
 
 from hil.errors import HilError
-from hil.gate import Gate
 
 Message = dict[str, Any]
 
@@ -242,16 +241,17 @@ def expected_publisher(prefix: str, key_expr: str) -> str | None:
 Check = Callable[[bytes, bytes | None], str | None]
 
 
-def sample_check(endpoints: BusEndpoints, prefix: str, key_expr: str) -> Check:
-    """Why a sample of ``key_expr`` is not the run's (``None`` when it is, or the run is open),
-    its publisher and key found once (for a subscriber of one key)."""
+def sample_check(endpoints: BusEndpoints, prefix: str, key_expr: str) -> Check | None:
+    """Why a sample of ``key_expr`` is not the run's (``None`` when it is), its publisher and
+    key found once (for a subscriber of one key); no check at all (None) when the run is open
+    or the key is the router's own (no client may put it: the router's ACL)."""
     if endpoints.auth is None:
-        return lambda payload, attachment: None
+        return None
     who = expected_publisher(prefix, key_expr)
     if who is None:
         return lambda payload, attachment: f"{key_expr}: not a key of this run"
-    if who == RUNNER:  # no client may put these (the router's ACL): they are the router's
-        return lambda payload, attachment: None
+    if who == RUNNER:
+        return None
     sign = _bound_mac(endpoints.auth.signing_key(who), key_expr)
     compare = hmac.compare_digest
 
@@ -265,7 +265,8 @@ def sample_check(endpoints: BusEndpoints, prefix: str, key_expr: str) -> Check:
 def check_sample(endpoints: BusEndpoints, prefix: str, key_expr: str, payload: bytes,
                  attachment: bytes | None) -> str | None:
     """``sample_check`` of one sample (a subscriber of many keys: the recorder's tap)."""
-    return sample_check(endpoints, prefix, key_expr)(payload, attachment)
+    check = sample_check(endpoints, prefix, key_expr)
+    return None if check is None else check(payload, attachment)
 
 
 def zenoh_config(endpoints: BusEndpoints) -> zenoh.Config:
@@ -357,9 +358,15 @@ def encode(msg: Mapping[str, Any]) -> bytes:
     return _encode(msg).encode()
 
 
+_decode = json.JSONDecoder().decode  # built once
+
+
 def decode(payload: bytes) -> Message:
-    msg: Message = json.loads(payload)
+    """A payload of the run (UTF-8 JSON, as ``encode`` writes it)."""
+    msg: Message = _decode(payload.decode())
     return msg
+
+
 class LinkSchedule:
     """Delivery of one directed link (src → dst): when each received sample becomes visible.
 
@@ -468,7 +475,7 @@ def vet(src: str, payload: bytes, key_expr: str, why: str | None) -> tuple[
         if not isinstance(msg, dict):
             raise ValueError("not a JSON object")
         tick = msg.get("tick", -1)
-        if isinstance(tick, bool) or not isinstance(tick, int):
+        if type(tick) is not int:  # noqa: E721 - a bool is not a tick
             raise ValueError(f"tick {tick!r} is not an integer")
         msg["tick"] = tick
         if not msg.get("hello"):
@@ -478,19 +485,35 @@ def vet(src: str, payload: bytes, key_expr: str, why: str | None) -> tuple[
     return msg, None, ""
 
 
+class _Waiter:
+    """An agent waiting for tick ``tick`` from the sources in ``need`` (emptied as they come)."""
+
+    __slots__ = ("tick", "need", "wake")
+
+    def __init__(self, tick: int, need: set[str]) -> None:
+        self.tick, self.need = tick, need
+        self.wake = threading.Lock()
+        self.wake.acquire()
+
+
 class Inbox:
     """Samples of one kind (state or aux) from several sources, through their link schedules.
 
     A sample is taken only if ``guard`` accepts it (the run's signature) and its tick is within
     the window the clock allows: at most the tick last waited for. A sample of the next tick
     (published before its wait began) is held until then; one further ahead is dropped.
+
+    One agent waits at a time (``wait_tick``); the receiving thread wakes it once, with the
+    last source it waited for, after leaving the lock (a ``threading.Condition`` would wake it
+    on every sample, only for it to block again on the lock the notifier still holds).
     """
 
     def __init__(self, schedules: Mapping[str, LinkSchedule], *, guard: Guard | None = None,
                  rejections: Rejections | None = None, lock: threading.Lock | None = None,
                  ) -> None:
         self.schedules = dict(schedules)
-        self._gate = Gate(lock)
+        self._lock = lock or threading.Lock()
+        self._waiter: _Waiter | None = None
         self._hello: set[str] = set()
         self._guard = guard
         self.rejections = rejections if rejections is not None else Rejections()
@@ -505,13 +528,22 @@ class Inbox:
 
     def take(self, src: str, msg: Message | None, why: str | None, kind: str) -> None:
         """A vetted sample (``vet``): rejected with ``why``, a hello, held, or scheduled."""
-        with self._gate:
+        wake = None
+        with self._lock:
             if why is not None or msg is None:
                 self.rejections.add(kind, why or "")
             elif msg.get("hello"):
                 self._hello.add(src)  # join handshake, not a sample
             else:
                 self._window_take(src, msg)
+                w = self._waiter
+                if w is not None and src in w.need and \
+                        self.schedules[src].last_tick >= w.tick:
+                    w.need.discard(src)
+                    if not w.need:
+                        self._waiter, wake = None, w.wake
+        if wake is not None:
+            wake.release()
 
     def _window_take(self, src: str, msg: Message) -> None:
         tick = msg["tick"]
@@ -531,7 +563,7 @@ class Inbox:
 
     def joined(self) -> bool:
         """True once a hello from every source arrived (its subscription is live)."""
-        with self._gate:
+        with self._lock:
             return self._hello >= set(self.schedules)
 
     def _open_window(self, tick: int) -> None:
@@ -548,20 +580,22 @@ class Inbox:
         """Block until every source (but ``ignore``: agents known dead) has *received* ``tick``
         (lockstep); return the late ones."""
         skip = set(ignore)
-        waited = [sch for s, sch in self.schedules.items() if s not in skip]
-
-        def arrived() -> bool:  # tested by the receiving thread after each sample
-            return all(sch.last_tick >= tick for sch in waited)
-
-        with self._gate:
+        with self._lock:
             self._open_window(tick)
-            if self._gate.wait_for(arrived, timeout=timeout_s):
+            need = {s for s, sch in self.schedules.items()
+                    if sch.last_tick < tick and s not in skip}
+            if not need:
                 return []
-            return [s for s, sch in self.schedules.items()
-                    if s not in skip and sch.last_tick < tick]
+            w = self._waiter = _Waiter(tick, need)
+        if w.wake.acquire(timeout=-1 if timeout_s is None else max(0.0, timeout_s)):
+            return []
+        with self._lock:
+            if self._waiter is w:
+                self._waiter = None
+            return [s for s in self.schedules if s in w.need]
 
     def delivered(self, now_s: float) -> dict[str, Message]:
-        with self._gate:
+        with self._lock:
             out = {}
             for src, sch in self.schedules.items():
                 msg = sch.delivered(now_s)
@@ -691,7 +725,11 @@ class RunBus:
     def put(self, key: str, msg: Mapping[str, Any]) -> None:
         pub, sign = self._publisher(key)
         payload = encode(msg)
-        pub.put(payload, attachment=sign(payload))
+        attachment = sign(payload)
+        if attachment is None:
+            pub.put(payload)
+        else:
+            pub.put(payload, attachment=attachment)
 
     def check(self, sample: zenoh.Sample) -> str | None:
         """Why ``sample`` is not one of this run's (None when it is): for the recorder's tap."""
@@ -757,7 +795,8 @@ class AgentSession:
 
         def callback(sample: zenoh.Sample) -> None:
             payload = sample.payload.to_bytes()
-            msg, why, kind = vet(key, payload, key, check(payload, _attachment(sample)))
+            why = None if check is None else check(payload, _attachment(sample))
+            msg, why, kind = vet(key, payload, key, why)
             for i, (inbox, src) in enumerate(readers.get(key, ())):
                 # each reading port its own copy (the first takes the decoded one)
                 inbox.take(src, msg if i == 0 or msg is None else dict(msg), why, kind)
