@@ -41,6 +41,7 @@ def pb_fields(buf: bytes) -> dict[int, list]:
     """Field number → values (ints, doubles, or bytes of length-delimited fields)."""
     out: dict[int, list] = defaultdict(list)
     i = 0
+    v: int | float | bytes
     while i < len(buf):
         key, i = _varint(buf, i)
         num, wire = key >> 3, key & 7
@@ -212,3 +213,90 @@ def test_the_layout_names_channels_the_recording_has(camera_run):
     layout = json.loads((ROOT / "docs" / "foxglove_layout.json").read_text())
     missing = _layout_topics(layout) - set(schemas)
     assert not missing, missing
+
+
+# -- the recorder's own writers: the same bytes as the libraries' -----------------------------
+def test_the_mcap_writer_writes_what_the_mcap_library_writes():
+    """Schemas and channels registered mid-chunk, messages out of time order, chunks ended by
+    size within a period and by the period, empty periods, a period with a channel only."""
+    import io
+    import random
+
+    from mcap.writer import CompressionType, Writer
+
+    from hil.recorder import McapWriter
+
+    ours, theirs = io.BytesIO(), io.BytesIO()
+    writers = (McapWriter(ours, chunk_size=512),
+               Writer(theirs, chunk_size=512, compression=CompressionType.NONE))
+    rng = random.Random(7)
+    channels: list[int] = []
+    for w in writers:
+        w.start(profile="", library="hil")
+        w.add_metadata("hil.run", {"experiment": "x", "seed": "3"})
+        w.flush()
+    for period in range(60):
+        steps: list[tuple] = []
+        if period % 7 == 0:
+            steps.append(("schema", f"s{period}", rng.randbytes(rng.randrange(0, 300))))
+        if period % 5 == 0 or not channels:
+            steps.append(("channel", f"/c{period}"))
+        if period % 11 != 3:
+            for _ in range(rng.randrange(0, 6)):
+                steps.append(("message", rng.randrange(10 ** 9 * period + 1), rng.randbytes(
+                    rng.choice((0, 40, 300, 700)))))
+        for w in writers:
+            ids = list(channels)
+            for step in steps:
+                if step[0] == "schema":
+                    w.register_schema(name=step[1], encoding="jsonschema", data=step[2])
+                elif step[0] == "channel":
+                    ids.append(w.register_channel(topic=step[1], message_encoding="json",
+                                                  schema_id=1 if period else 0))
+                else:
+                    ch = ids[step[1] % len(ids)]
+                    w.add_message(ch, log_time=step[1], data=step[2], publish_time=step[1] + 1)
+            w.flush()
+        channels = ids
+        assert ours.getvalue() == theirs.getvalue(), period
+    for w in writers:
+        w.finish()
+    assert ours.getvalue() == theirs.getvalue()
+
+
+def test_a_table_is_what_dictwriter_writes_of_its_rows(tmp_path):
+    """After every flush (what a kill leaves) and at the end: the rows so far under the header
+    so far, floats by repr, as the recorder always wrote them. Columns appear mid-run (the file
+    is rewritten), a robot's rows lack some, a cell holds a comma, quote and line break."""
+    import io
+
+    rec = RunRecorder(tmp_path / "run", RunSpec("C1", "CA"), {"period_s": 0.1})
+    rows: list[dict] = []
+
+    def expected() -> str:
+        columns: list[str] = []
+        for row in rows:
+            columns.extend(k for k in row if k not in columns)
+        out = io.StringIO(newline="")
+        writer = csv.DictWriter(out, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: repr(v) if isinstance(v, float) else v for k, v in row.items()})
+        return out.getvalue()
+
+    msgs = [{"robot": "L", "tick": 0, "t_s": 0.0, "u_m_s": 0.1, "w": 1.0 / 3},
+            {"robot": "F1", "tick": 0, "t_s": 0.0, "u_m_s": -0.2, "w": 2.0, "note": 'a,"b"\r\nc'},
+            {"robot": "L", "tick": 1, "t_s": 0.1, "w": np.float64(0.1), "u_m_s": 7},
+            {"robot": "F1", "tick": 1, "t_s": 0.1, "u_m_s": None, "w": True, "note": "x"},
+            {"robot": "L", "tick": 2, "t_s": 0.2, "u_m_s": 0.3, "w": 0.5, "stop": 1.0},
+            {"robot": "F1", "tick": 2, "t_s": 0.2, "t": 5, "u_m_s": 0.0, "w": 0.0},
+            {"robot": "L", "tick": 3, "t_s": 0.3, "u_m_s": 0.3, "w": 0.5}]
+    for msg in msgs:
+        rec.record("cmd", msg)
+        row = {"t": float(msg["t_s"]), "robot": msg["robot"], "tick": msg["tick"]}
+        row.update({k: v for k, v in msg.items() if k not in ("t_s", "robot", "tick")})
+        rows.append(row)
+        rec.flush()
+        text = (tmp_path / "run" / "commands.csv").read_bytes().decode()
+        assert text == expected()
+    rec.close()
