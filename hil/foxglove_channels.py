@@ -117,6 +117,18 @@ def stamp(t_s: float) -> fm.Timestamp:
     return fm.Timestamp(ns // 1_000_000_000, ns % 1_000_000_000)
 
 
+_SCHEMAS: dict[type, foxglove.Schema] = {}
+
+
+def _schema_of(cls: type) -> foxglove.Schema:
+    """A message class's schema, built once (the SDK builds it again, its descriptor bytes and
+    all, on every ``get_schema``)."""
+    schema = _SCHEMAS.get(cls)
+    if schema is None:
+        schema = _SCHEMAS[cls] = cls.get_schema()  # type: ignore[attr-defined]
+    return schema
+
+
 def _yaw(theta: float) -> fm.Quaternion:
     return fm.Quaternion(x=0.0, y=0.0, z=math.sin(theta / 2), w=math.cos(theta / 2))
 
@@ -281,7 +293,7 @@ class RunChannels:
     # the bytes, to both sinks
     def emit(self, topic: str, msg: Any, ns: int) -> None:
         """A ``foxglove.messages`` object on ``topic`` (schema from its class)."""
-        schema = type(msg).get_schema()
+        schema = _schema_of(type(msg))
         data = msg.encode()
         ch = self._topics.get(topic)
         if ch is None:
@@ -345,32 +357,32 @@ class RunChannels:
         self._record_camera()
 
     def _scene(self, t: float) -> None:
-        ns = _ns(t)
+        ns, ts = _ns(t), stamp(t)  # one timestamp for all (immutable: the SDK copies it)
         if self._periods % self._arena_every == 0 and (self.scene.outline or
                                                        self.scene.corners):
-            self.emit("/arena", self._arena(t), ns)
+            self.emit("/arena", self._arena(ts), ns)
         self._periods += 1
         robots = sorted(self._states)
         refs = self._references()
-        transforms = [fm.FrameTransform(timestamp=stamp(t), parent_frame_id=TABLE,
+        transforms = [fm.FrameTransform(timestamp=ts, parent_frame_id=TABLE,
                                         child_frame_id=r, translation=fm.Vector3(
                                             x=float(s["x_m"]), y=float(s["y_m"]), z=0.0),
                                         rotation=_yaw(float(s.get("theta_rad", 0.0))))
                       for r, s in ((r, self._states[r]) for r in robots)]
-        cam_tf = self._camera_transform(t)
+        cam_tf = self._camera_transform(ts)
         if cam_tf is not None:
             transforms.append(cam_tf)
         if transforms:
             self.emit("/tf", fm.FrameTransforms(transforms=transforms), ns)
         if robots:
-            self.emit("/poses", fm.PosesInFrame(timestamp=stamp(t), frame_id=TABLE, poses=[
+            self.emit("/poses", fm.PosesInFrame(timestamp=ts, frame_id=TABLE, poses=[
                 _pose(float(self._states[r]["x_m"]), float(self._states[r]["y_m"]),
                       0.0, float(self._states[r].get("theta_rad", 0.0))) for r in robots]), ns)
             every = -(-len(robots) // SCENE_ROBOTS_PER_PERIOD)
             if (self._periods - 1) % every == 0:
-                self.emit("/scene", self._robots(t, robots, refs), ns)
+                self.emit("/scene", self._robots(ts, robots, refs), ns)
         if refs:
-            self.emit("/references", fm.PosesInFrame(timestamp=stamp(t), frame_id=TABLE, poses=[
+            self.emit("/references", fm.PosesInFrame(timestamp=ts, frame_id=TABLE, poses=[
                 _pose(x, y, 0.0, th) for x, y, th in refs.values()]), ns)
         self._metrics(t, ns, refs)
 
@@ -389,7 +401,7 @@ class RunChannels:
             self._colours[robot] = _PALETTE[len(self._colours) % len(_PALETTE)]
         return self._colours[robot]
 
-    def _robots(self, t: float, robots: list[str],
+    def _robots(self, ts: fm.Timestamp, robots: list[str],
                 refs: Mapping[str, tuple[float, float, float]]) -> fm.SceneUpdate:
         rad = self.scene.robot_radius_m
         entities = []
@@ -398,7 +410,7 @@ class RunChannels:
             x, y, th = float(s["x_m"]), float(s["y_m"]), float(s.get("theta_rad", 0.0))
             c = self._colour(r)
             entities.append(fm.SceneEntity(
-                timestamp=stamp(t), frame_id=TABLE, id=f"robot/{r}",
+                timestamp=ts, frame_id=TABLE, id=f"robot/{r}",
                 cylinders=[fm.CylinderPrimitive(pose=_pose(x, y, 0.025, th),
                                                 size=fm.Vector3(x=2 * rad, y=2 * rad, z=0.05),
                                                 bottom_scale=1.0, top_scale=1.0,
@@ -412,7 +424,7 @@ class RunChannels:
             c = self._colour(r)
             s = self._states[r]
             entities.append(fm.SceneEntity(
-                timestamp=stamp(t), frame_id=TABLE, id=f"reference/{r}",
+                timestamp=ts, frame_id=TABLE, id=f"reference/{r}",
                 spheres=[fm.SpherePrimitive(pose=_pose(x, y, 0.005),
                                             size=fm.Vector3(x=0.03, y=0.03, z=0.01),
                                             color=_colour(*c, 0.5))],
@@ -424,7 +436,7 @@ class RunChannels:
                                             y=float(s.get("yh_m", s["y_m"])), z=0.005)])]))
         return fm.SceneUpdate(entities=entities)
 
-    def _arena(self, t: float) -> fm.SceneUpdate:
+    def _arena(self, ts: fm.Timestamp) -> fm.SceneUpdate:
         sc = self.scene
         lines = []
         if sc.outline:
@@ -441,7 +453,7 @@ class RunChannels:
         texts = [fm.TextPrimitive(pose=_pose(x, y, 0.02), billboard=True, font_size=12,
                                   scale_invariant=True, color=_colour(0.3, 0.3, 0.3),
                                   text=f"corner {i}") for i, (x, y) in sc.corners.items()]
-        return fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=stamp(t), frame_id=TABLE,
+        return fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=ts, frame_id=TABLE,
                                                        id="arena", lines=lines, cubes=cubes,
                                                        texts=texts)])
 
@@ -468,7 +480,7 @@ class RunChannels:
         self.json("/metrics", "hil.metrics", _METRICS_SCHEMA, data, ns)
 
     # the camera
-    def _camera_transform(self, t: float) -> fm.FrameTransform | None:
+    def _camera_transform(self, ts: fm.Timestamp) -> fm.FrameTransform | None:
         view = self._camera
         if view is None or view.rvec is None or view.tvec is None:
             return None
@@ -477,7 +489,7 @@ class RunChannels:
         R, _ = cv2.Rodrigues(np.asarray(view.rvec, dtype=float).reshape(3))
         Rt = R.T  # camera → table
         pos = -Rt @ np.asarray(view.tvec, dtype=float).reshape(3)
-        return fm.FrameTransform(timestamp=stamp(t), parent_frame_id=TABLE,
+        return fm.FrameTransform(timestamp=ts, parent_frame_id=TABLE,
                                  child_frame_id=CAMERA,
                                  translation=fm.Vector3(x=float(pos[0]), y=float(pos[1]),
                                                         z=float(pos[2])),
@@ -515,19 +527,20 @@ def detections(view: Any, t: float) -> fm.ImageAnnotations:
     arena = getattr(view, "arena", None)
     names = {m.marker_id: n for n, m in arena.robots.items()} if arena is not None else {}
     points, texts = [], []
+    ts = stamp(t)
     for marker_id, corners in sorted(view.output.corners_px.items()):
         pts = np.asarray(corners, dtype=float).reshape(-1, 2)
         robot = names.get(int(marker_id))
         colour = _colour(0.1, 0.85, 0.2) if robot else _colour(0.1, 0.4, 1.0)
         points.append(fm.PointsAnnotation(
-            timestamp=stamp(t), type=fm.PointsAnnotationType.LineLoop,
+            timestamp=ts, type=fm.PointsAnnotationType.LineLoop,
             points=[fm.Point2(x=float(x), y=float(y)) for x, y in pts], outline_color=colour,
             thickness=3.0))
         texts.append(fm.TextAnnotation(
-            timestamp=stamp(t), position=fm.Point2(x=float(pts[0, 0]), y=float(pts[0, 1]) - 6),
+            timestamp=ts, position=fm.Point2(x=float(pts[0, 0]), y=float(pts[0, 1]) - 6),
             text=robot or f"corner {int(marker_id)}", font_size=18.0, text_color=colour,
             background_color=_colour(0.0, 0.0, 0.0, 0.6)))
-    return fm.ImageAnnotations(timestamp=stamp(t), points=points, texts=texts)
+    return fm.ImageAnnotations(timestamp=ts, points=points, texts=texts)
 
 
 def _ns(t_s: float) -> int:
