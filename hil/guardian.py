@@ -45,7 +45,7 @@ def mark_interrupted(path: Path) -> bool:
 
 def repair_mcap(path: Path) -> bool:
     """End ``path`` after its last whole record if it does not end as MCAP does; True when it
-    was cut. A period is committed with one ``pwrite`` of its records and a provisional end,
+    was cut. A period is committed with one ``pwritev`` of its records and a provisional end,
     but a SIGKILL can cut a write of several pages short (the kernel stops between pages)."""
     try:
         with path.open("r+b") as fh:
