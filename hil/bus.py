@@ -73,6 +73,7 @@ import shutil
 import socket
 import tempfile
 import threading
+import time
 import zlib
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
@@ -94,6 +95,50 @@ RUNNER = "runner"
 MAX_REJECTION_DETAILS = 256
 #: Samples of the next tick held per source before the run reaches it.
 MAX_HELD_PER_SOURCE = 8
+#: A pulled subscription's channel (samples per key between two pulls; a ring: an agent that
+#: is no longer read loses its oldest, never blocks the runner's put).
+PULLED_CAPACITY = 1024
+#: How often a pulled wait looks again for samples from other processes [s].
+POLL_S = 0.0002
+
+
+class Pulled:
+    """A subscription drained by its reader's own thread (``pump``), not by a callback.
+
+    On the runner's own session a local put is in the channel when ``put`` returns (no Zenoh
+    or Python thread between them), so the runner's inline agents and its recorder read what
+    it put without a thread hand-off, and the put costs a microsecond instead of waking a
+    callback thread that then competes for the GIL. Samples from other processes land in the
+    channel from Zenoh's receiving thread; ``poll_until`` waits for them.
+    """
+
+    def __init__(self, session: Any, key: str, capacity: int, *, lossless: bool) -> None:
+        handler: Any = zenoh.handlers.FifoChannel(capacity) if lossless else \
+            zenoh.handlers.RingChannel(capacity)
+        self._sub = session.declare_subscriber(key, handler)
+
+    def pump(self, deliver: Callable[[zenoh.Sample], None]) -> None:
+        try_recv = self._sub.try_recv
+        sample = try_recv()
+        while sample is not None:
+            deliver(sample)
+            sample = try_recv()
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
+def poll_until(pump: Callable[[], None], done: Callable[[], bool],
+               timeout_s: float | None) -> bool:
+    """Pump until ``done()`` or the timeout; whether it is done."""
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while True:
+        pump()
+        if done():
+            return True
+        if deadline is not None and time.monotonic() >= deadline:
+            return False
+        time.sleep(POLL_S)
 
 
 def free_port() -> int:
@@ -519,6 +564,15 @@ class Inbox:
         self.rejections = rejections if rejections is not None else Rejections()
         self._window = -1  # the tick last waited for
         self._held: dict[str, list[Message]] = {s: [] for s in self.schedules}
+        self._feeds: list[Callable[[], None]] = []  # pulled subscriptions of its sources
+
+    def feed(self, pump: Callable[[], None]) -> None:
+        """Pull ``pump`` before looking (a source's pulled subscription)."""
+        self._feeds.append(pump)
+
+    def _pull(self) -> None:
+        for pump in self._feeds:
+            pump()
 
     def on_sample(self, src: str, payload: bytes, key_expr: str = "",
                   attachment: bytes | None = None) -> None:
@@ -563,6 +617,7 @@ class Inbox:
 
     def joined(self) -> bool:
         """True once a hello from every source arrived (its subscription is live)."""
+        self._pull()
         with self._lock:
             return self._hello >= set(self.schedules)
 
@@ -582,6 +637,9 @@ class Inbox:
         skip = set(ignore)
         with self._lock:
             self._open_window(tick)
+        if self._feeds:
+            return self._pulled_wait(tick, timeout_s, skip)
+        with self._lock:
             need = {s for s, sch in self.schedules.items()
                     if sch.last_tick < tick and s not in skip}
             if not need:
@@ -593,6 +651,19 @@ class Inbox:
             if self._waiter is w:
                 self._waiter = None
             return [s for s in self.schedules if s in w.need]
+
+    def _pulled_wait(self, tick: int, timeout_s: float | None, skip: set[str]) -> list[str]:
+        late: list[str] = []
+
+        def arrived() -> bool:
+            nonlocal late
+            with self._lock:
+                late = [s for s, sch in self.schedules.items()
+                        if sch.last_tick < tick and s not in skip]
+            return not late
+
+        poll_until(self._pull, arrived, timeout_s)
+        return late
 
     def delivered(self, now_s: float) -> dict[str, Message]:
         with self._lock:
@@ -771,10 +842,11 @@ class AgentSession:
         self.endpoints = endpoints.for_user("agent_session") if endpoints.auth else endpoints
         self._readers: dict[str, tuple[tuple[Inbox, str], ...]] = {}
         self._subs: list[Any] = []
+        self._pumps: dict[str, Callable[[], None]] = {}
         self._lock = threading.Lock()
         self._closed = False
-        # the runner's own session for its inline agents (one session per process: samples
-        # between them stay in the process, no TCP hop); that session is not closed here
+        # the runner's own session for its inline agents (one session per process: what the
+        # runner puts is in their pulled channels at once); that session is not closed here
         self._own = session is None
         self.session = zenoh.open(zenoh_config(self.endpoints)) if session is None \
             else session
@@ -785,8 +857,15 @@ class AgentSession:
         with self._lock:
             readers = self._readers.get(key)
             self._readers[key] = (*(readers or ()), (inbox, src))
-            if readers is None:
+            if readers is None and self._own:
                 self._subs.append(self.session.declare_subscriber(key, self._fan_out(key)))
+            elif readers is None:
+                sub = Pulled(self.session, key, PULLED_CAPACITY, lossless=False)
+                self._subs.append(sub)
+                deliver = self._fan_out(key)
+                self._pumps[key] = functools.partial(sub.pump, deliver)
+        if not self._own:
+            inbox.feed(self._pumps[key])
 
     def _fan_out(self, key: str) -> Callable[[zenoh.Sample], None]:
         # a subscription of one key: its samples' key is that key, and so is their publisher

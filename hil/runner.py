@@ -36,8 +36,10 @@ from hil.bus import (
     AgentSession,
     BusEndpoints,
     BusTimeoutError,
+    Pulled,
     RunBus,
     decode,
+    poll_until,
     zenoh_config,
 )
 from hil.bus_watch import BusWatch
@@ -46,7 +48,6 @@ from hil.device_io import DeviceIO
 from hil.errors import ConfigError, HilError
 from hil.experiment import Experiment
 from hil.faults import DEVICE_FAULTS, FaultPlan, FaultSection
-from hil.gate import Gate
 from hil.lab import Lab, load_lab
 from hil.pose_sources import PoseContext, PoseSpec, checked, lab_pose_source
 from hil.recorder import RunRecorder, read_run
@@ -110,70 +111,76 @@ class RunOutcome:
 
 
 class _Tap:
-    """The recorder's subscription to everything under the run prefix, counted per tick, on
-    the runner's own session (local delivery: nothing the runner puts crosses TCP to it)."""
+    """The recorder's subscription to everything under the run prefix, counted per tick: a
+    pulled channel of the runner's own session (what the runner puts is in it when the put
+    returns; what agent processes put comes through the router), read on the runner's
+    thread only."""
+
+    #: Samples between two pulls, lossless (the runner pulls every tick; a full channel would
+    #: hold up the runner's put rather than lose a record).
+    CAPACITY = 1 << 18
 
     def __init__(self, session: Any, prefix: str,
                  check: Callable[[zenoh.Sample], str | None]) -> None:
         self.prefix = prefix
         self._check = check
         self.rejections: list[str] = []  # samples that are not the run's: events, not data
-        self._gate = Gate()
         self._pending: list[tuple[str, dict[str, Any], bytes]] = []
         self._counts: dict[tuple[str, int], int] = {}
-        self.hello: set[str] = set()
-        self._sub = session.declare_subscriber(f"{prefix}/**", self._on_sample)
+        self._hello: set[str] = set()
+        self._sub = Pulled(session, f"{prefix}/**", self.CAPACITY, lossless=True)
+
+    def _pull(self) -> None:
+        self._sub.pump(self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         reason = self._check(sample)
         if reason is not None:
-            with self._gate:
-                self.rejections.append(f"{sample.key_expr}: {reason}")
+            self.rejections.append(f"{sample.key_expr}: {reason}")
             return
         kind = str(sample.key_expr)[len(self.prefix) + 1:].split("/", 1)[0]
         if kind in ("tick", "want"):
             return  # the agent processes' barrier: the command rows record what was asked
         raw = sample.payload.to_bytes()
         msg = decode(raw)
-        with self._gate:
-            if msg.get("hello"):
-                self.hello.add(f"{kind}/{msg.get('robot', '')}")
-            else:
-                self._pending.append((kind, msg, raw))
-                key = (kind, int(msg.get("tick", -1)))
-                self._counts[key] = self._counts.get(key, 0) + 1
+        if msg.get("hello"):
+            self._hello.add(f"{kind}/{msg.get('robot', '')}")
+        else:
+            self._pending.append((kind, msg, raw))
+            key = (kind, int(msg.get("tick", -1)))
+            self._counts[key] = self._counts.get(key, 0) + 1
+
+    @property
+    def hello(self) -> set[str]:
+        """The ``kind/robot`` of every hello heard so far (the join handshake)."""
+        self._pull()
+        return self._hello
 
     def wait_all(self, sent: Mapping[int, Mapping[str, int]], timeout_s: float) -> bool:
         """Wait until every message counted in ``sent`` (tick → kind → n) has arrived (the
         end-of-run barrier)."""
-        def done() -> bool:
-            return all(self._counts.get((kind, tick), 0) >= n
-                       for tick, kinds in sent.items() for kind, n in kinds.items())
-
-        with self._gate:
-            return self._gate.wait_for(done, timeout=timeout_s)
+        return poll_until(self._pull, lambda: all(
+            self._counts.get((kind, tick), 0) >= n
+            for tick, kinds in sent.items() for kind, n in kinds.items()), timeout_s)
 
     def wait_counts(self, tick: int, expected: Mapping[str, int], timeout_s: float) -> bool:
-        def done() -> bool:
-            return all(self._counts.get((k, tick), 0) >= n for k, n in expected.items())
-
-        with self._gate:
-            return self._gate.wait_for(done, timeout=timeout_s)
+        return poll_until(self._pull, lambda: all(
+            self._counts.get((k, tick), 0) >= n for k, n in expected.items()), timeout_s)
 
     def drain_rejections(self) -> list[str]:
-        with self._gate:
-            out, self.rejections = self.rejections, []
+        self._pull()
+        out, self.rejections = self.rejections, []
         return out
 
     def drain(self, upto: int | None = None) -> list[tuple[str, dict[str, Any], bytes]]:
         """Received messages (kind, decoded, the bytes as received) in a deterministic order
         (tick, kind, robot, sequence); with ``upto``, only those of ticks up to it."""
-        with self._gate:
-            if upto is None:
-                items, self._pending = self._pending, []
-            else:
-                items = [m for m in self._pending if int(m[1].get("tick", -1)) <= upto]
-                self._pending = [m for m in self._pending if int(m[1].get("tick", -1)) > upto]
+        self._pull()
+        if upto is None:
+            items, self._pending = self._pending, []
+        else:
+            items = [m for m in self._pending if int(m[1].get("tick", -1)) <= upto]
+            self._pending = [m for m in self._pending if int(m[1].get("tick", -1)) > upto]
         items.sort(key=lambda km: (int(km[1].get("tick", -1)), KIND_ORDER.get(km[0], 9),
                                    str(km[1].get("robot", "")), int(km[1].get("seq", 0))))
         return items

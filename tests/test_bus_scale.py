@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -107,11 +108,12 @@ def test_wall_clock_time_zero_is_when_the_loop_starts():
 
 
 class _SlowLink(Device):
-    """A device whose exchange waits on a 'wire' for ``delay_s``."""
+    """A device whose exchange waits on its 'wire' until every link is in the middle of its
+    own exchange (``wire``: a barrier): exchanges done one after another never all meet."""
 
-    def __init__(self, name: str, delay_s: float, fail: bool = False) -> None:
+    def __init__(self, name: str, wire: threading.Barrier, fail: bool = False) -> None:
         super().__init__(name)
-        self.delay_s, self.fail = delay_s, fail
+        self.wire, self.fail = wire, fail
 
     @classmethod
     def from_url(cls, url: DeviceURL, *, name: str, **context: object) -> Device:
@@ -124,22 +126,21 @@ class _SlowLink(Device):
     def stop(self) -> None: ...
 
     def apply(self, command):
-        time.sleep(self.delay_s)
+        self.wire.wait()
         if self.fail:
             raise RuntimeError(f"{self.name} failed")
         return {"v": command["v"]}
 
 
 def test_device_exchanges_overlap_and_come_back_in_order():
-    devs = {f"D{i}": _SlowLink(f"D{i}", 0.05, fail=(i == 3)) for i in range(8)}
+    wire = threading.Barrier(8, timeout=10.0)  # broken if the 8 exchanges do not overlap
+    devs = {f"D{i}": _SlowLink(f"D{i}", wire, fail=(i == 3)) for i in range(8)}
     io = DeviceIO(devs)
     try:
-        t0 = time.perf_counter()
         out = io.apply_all([(d, {"v": float(i)}) for i, d in enumerate(devs.values())])
-        took = time.perf_counter() - t0
     finally:
         io.close()
-    assert took < 0.25  # 8 exchanges of 50 ms: the slowest link, not the sum (0.4 s)
+    assert not wire.broken  # all 8 were in flight at once: the tick costs the slowest link
     assert [o if isinstance(o, dict) else "error" for o in out] == \
         [{"v": 0.0}, {"v": 1.0}, {"v": 2.0}, "error", {"v": 4.0}, {"v": 5.0}, {"v": 6.0},
          {"v": 7.0}]
@@ -164,8 +165,13 @@ def test_a_late_state_is_held_stale_not_a_traceback(follow_yaml, tmp_path, monke
         real_wait(self, tick, timeout_s, ignore)
         return {0: ["F", "L"], 5: ["L"]}.get(tick, []) if "L" in self.schedules else []
 
-    def delivered(self, now_s):
-        return {} if now_s < 0.05 and "L" in self.schedules else real_delivered(self, now_s)
+    first: set[int] = set()
+
+    def delivered(self, now_s):  # tick 0 (its first call, whatever the clock says): nothing
+        if "L" in self.schedules and id(self) not in first:
+            first.add(id(self))
+            return {}
+        return real_delivered(self, now_s)
 
     monkeypatch.setattr(Inbox, "wait_tick", wait_tick)
     monkeypatch.setattr(Inbox, "delivered", delivered)
