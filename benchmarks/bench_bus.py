@@ -1,17 +1,24 @@
 """Bus delivery latency: a state through hil's bus against plain zenoh-python pub/sub with the
 same JSON payload, between the same sessions, interleaved (plain, hil, plain, …, 10 ms apart).
 
-hil's path: the runner's router session encodes, signs (keyed BLAKE2b) and puts a state; the
-agents' shared session checks the signature, decodes, hands it to the port's inbox through its
-link schedule, and the agent's ``wait_tick`` returns (then ``delivered``). The plain path: the
-same router session puts ``json.dumps`` of the same message through a declared publisher (the
-same congestion control as hil's, BLOCK) on a key of the run; a plain subscriber on the same
-agents' session ``json.loads`` it and hands it to a queue the main thread reads.
+hil's path: the runner's router session encodes and puts a state; the reading agent's session
+decodes and checks it, hands it to the port's inbox through its link schedule, and the agent's
+``wait_tick`` returns (then ``delivered``). The plain paths: the same router session puts
+``json.dumps`` of the same message through a declared publisher (the same congestion control
+as hil's, BLOCK); a plain subscriber ``json.loads`` it.
 
-Two placements: ``in-process`` (the agents on the runner's own session, as ``hil run``'s inline
-agents: both paths are local deliveries) and ``cross-process`` (the agents' client session in a
-child process, as ``hil agent``; arrival − send on the shared monotonic clock). Each placement runs ``--reps`` repetitions; the table gives p50/p99 per path
-and the ratio hil/plain per repetition, with its spread (min–max over repetitions).
+Two placements, as hil places agents:
+
+* ``in-process``: the agent on the runner's own session and thread, as ``hil run``'s inline
+  agents (put, then the agent reads). hil reads a pulled channel (``hil.bus.Pulled``). Two plain
+  baselines: ``callback`` (a callback subscriber handing the message to a queue the thread
+  reads: the usual zenoh-python code) and ``channel`` (a FifoChannel subscriber the thread
+  receives from: the mechanism hil uses, so that ratio is hil's own work per sample).
+* ``cross-process``: the agent's client session in a child process, as ``hil agent``
+  (callbacks on both paths; arrival − send on the shared monotonic clock).
+
+Each placement runs ``--reps`` repetitions; the table gives p50/p99 per path and the ratio
+hil/plain per repetition, with its spread (min–max over repetitions).
 
 Run: ``.venv/bin/python -m benchmarks.bench_bus [--samples 200] [--reps 3]``.
 """
@@ -19,12 +26,14 @@ Run: ``.venv/bin/python -m benchmarks.bench_bus [--samples 200] [--reps 3]``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import queue
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,14 +54,19 @@ def _state(k: int) -> dict[str, Any]:
 
 
 class _Receiver:
-    """The agents' side: a hil port reading L and a plain subscriber of ``<prefix>/aux/plain``."""
+    """The agents' side: a hil port reading L and a plain subscriber of ``<prefix>/aux/plain``
+    (``channel``: a FifoChannel received from, else a callback handing to a queue)."""
 
-    def __init__(self, endpoints: BusEndpoints, prefix: str, session: Any = None) -> None:
+    def __init__(self, endpoints: BusEndpoints, prefix: str, session: Any = None,
+                 channel: bool = False) -> None:
         self.shared = AgentSession(endpoints, prefix, session=session)
         self.port = AgentPort("F", endpoints, prefix, state_inputs=("L",), session=self.shared)
         self.plain: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
-        self._sub = self.shared.session.declare_subscriber(
-            f"{prefix}/aux/plain", lambda s: self.plain.put(json.loads(s.payload.to_bytes())))
+        key = f"{prefix}/aux/plain"
+        self._sub: Any = self.shared.session.declare_subscriber(
+            key, zenoh.handlers.FifoChannel(64) if channel else
+            (lambda s: self.plain.put(json.loads(s.payload.to_bytes()))))
+        self._channel = channel
 
     def hil(self, k: int) -> float:
         """Arrival time of tick ``k`` through the port (minus its send time)."""
@@ -63,7 +77,10 @@ class _Receiver:
 
     def plain_one(self) -> float:
         """Arrival through the plain subscriber, when the reading thread has it (as ``hil``)."""
-        msg = self.plain.get(timeout=5.0)
+        if self._channel:
+            msg = json.loads(self._sub.recv().payload.to_bytes())
+        else:
+            msg = self.plain.get(timeout=5.0)
         return time.perf_counter() - float(msg["sent_s"])
 
     def close(self) -> None:
@@ -77,14 +94,22 @@ def _plain_publisher(bus: RunBus) -> Any:
                                          congestion_control=zenoh.CongestionControl.BLOCK)
 
 
-def _send_pair(bus: RunBus, plain: Any, k: int) -> None:
+def _put_plain(plain_pub: Any, k: int) -> None:
     msg = _state(k)
     msg["sent_s"] = time.perf_counter()
-    plain.put(json.dumps(msg, separators=(",", ":")).encode())
-    time.sleep(GAP_S)
+    plain_pub.put(json.dumps(msg, separators=(",", ":")).encode())
+
+
+def _put_hil(bus: RunBus, k: int) -> None:
     msg = _state(k)
     msg["sent_s"] = time.perf_counter()
     bus.put(bus.key("state", "L"), msg)
+
+
+def _send_pair(bus: RunBus, plain_pub: Any, k: int) -> None:
+    _put_plain(plain_pub, k)
+    time.sleep(GAP_S)
+    _put_hil(bus, k)
     time.sleep(GAP_S)
 
 
@@ -97,29 +122,26 @@ def _join(bus: RunBus, ready: Any) -> None:
             raise TimeoutError("the receiver did not join")
 
 
-def _receive_pair(rx: _Receiver, k: int, done: list[float]) -> None:
-    done.extend([rx.plain_one(), rx.hil(k)])
-
-
 def _lines(stream: Any, out: queue.SimpleQueue[str]) -> None:
     for line in stream:
         out.put(line)
 
 
-def in_process(bus: RunBus, plain_pub: Any, n: int, rep: int) -> tuple[list[float], list[float]]:
-    rx = _Receiver(bus.peer_endpoints().for_user("agent_F"), bus.prefix, bus.session)
+def in_process(bus: RunBus, plain_pub: Any, n: int, rep: int,
+               channel: bool) -> tuple[list[float], list[float]]:
+    """The runner's thread puts and its inline agent reads, as in ``hil run``."""
+    rx = _Receiver(bus.peer_endpoints().for_user("agent_F"), bus.prefix, bus.session, channel)
     try:
         _join(bus, rx.port.states.joined)
         plain, hil = [], []
         for i in range(n):
             k = rep * n + i
-            done: list[float] = []
-            t = threading.Thread(target=_receive_pair, args=(rx, k, done))
-            t.start()
-            _send_pair(bus, plain_pub, k)
-            t.join()
-            plain.append(done[0])
-            hil.append(done[1])
+            _put_plain(plain_pub, k)
+            plain.append(rx.plain_one())
+            time.sleep(GAP_S)
+            _put_hil(bus, k)
+            hil.append(rx.hil(k))
+            time.sleep(GAP_S)
         return plain, hil
     finally:
         rx.close()
@@ -187,23 +209,26 @@ def main() -> None:
         _child()
         return
     rows, detail = [], []
+    placements: list[tuple[str, str, Callable[..., tuple[list[float], list[float]]]]] = [
+        ("in-process", "callback", functools.partial(in_process, channel=False)),
+        ("in-process", "channel", functools.partial(in_process, channel=True)),
+        ("cross-process", "callback", cross_process)]
     with RunBus("hil/bench", BusEndpoints(listen=[f"tcp/127.0.0.1:{free_port()}"])) as bus:
         plain_pub = _plain_publisher(bus)
-        for place, fn in (("in-process", in_process), ("cross-process", cross_process)):
-            first = 0 if place == "in-process" else args.reps
-            reps = [fn(bus, plain_pub, args.samples, first + r) for r in range(args.reps)]
+        for i, (place, baseline, fn) in enumerate(placements):
+            reps = [fn(bus, plain_pub, args.samples, i * args.reps + r) for r in range(args.reps)]
             r50 = [_pct(h, 50) / _pct(p, 50) for p, h in reps]
             r99 = [_pct(h, 99) / _pct(p, 99) for p, h in reps]
             plain = [x for p, _ in reps for x in p]
             hil = [x for _, h in reps for x in h]
-            rows.append([place, _pct(plain, 50), _pct(plain, 99), _pct(hil, 50), _pct(hil, 99),
-                         float(np.median(r50)), min(r50), max(r50), float(np.median(r99)),
-                         min(r99), max(r99)])
-            detail.append({"placement": place, "ratio_p50_per_rep": r50,
-                           "ratio_p99_per_rep": r99})
-    emit("bench_bus", ["placement", "plain_p50_us", "plain_p99_us", "hil_p50_us", "hil_p99_us",
-                       "p50_ratio", "p50_ratio_min", "p50_ratio_max", "p99_ratio",
-                       "p99_ratio_min", "p99_ratio_max"], rows,
+            rows.append([place, baseline, _pct(plain, 50), _pct(plain, 99), _pct(hil, 50),
+                         _pct(hil, 99), float(np.median(r50)), min(r50), max(r50),
+                         float(np.median(r99)), min(r99), max(r99)])
+            detail.append({"placement": place, "baseline": baseline,
+                           "ratio_p50_per_rep": r50, "ratio_p99_per_rep": r99})
+    emit("bench_bus", ["placement", "plain", "plain_p50_us", "plain_p99_us", "hil_p50_us",
+                       "hil_p99_us", "p50_ratio", "p50_ratio_min", "p50_ratio_max",
+                       "p99_ratio", "p99_ratio_min", "p99_ratio_max"], rows,
          {"samples_per_rep": args.samples, "reps": args.reps, "gap_s": GAP_S,
           "payload": "the same JSON state for both paths", "per_rep": detail})
 
