@@ -5,13 +5,14 @@ controllers), ``<prefix>/cmd/<robot>``, ``<prefix>/event``, ``<prefix>/link_stat
 Payloads are JSON objects carrying ``robot``, ``tick`` and ``t_s`` beside the quantities
 (Python floats round-trip exactly in JSON, so the bus does not perturb a seeded run).
 
-One Zenoh session per process: in ``hil run`` the runner's own (its router) carries its inline
-agents' subscriptions and the recorder's tap, so what it puts reaches them without a TCP hop;
-an agent process (``hil agent``) has one client session for all its agents. Each agent
-subscribes only to the robots it reads, and what it *receives* goes through a per-link schedule
-kept by the run's clock (delay, jitter, drop), so P2's τ and P4's random update times are
-delivered by the bus, never faked inside a controller. Callbacks run on Zenoh's threads: they
-only take the sample under a lock, and wake a waiting agent once its tick is complete.
+One Zenoh session per process. In ``hil run`` the runner's own (its router) carries its inline
+agents' subscriptions and the recorder's tap as pulled channels (``Pulled``): what the runner
+puts is in them when the put returns, and the runner's thread reads them, with no callback
+thread between. An agent process (``hil agent``) has one client session for all its agents,
+whose callbacks (on Zenoh's threads) only take a sample under a lock and wake the waiting agent
+once its tick is complete. Each agent subscribes only to the robots it reads, and what it
+*receives* goes through a per-link schedule kept by the run's clock (delay, jitter, drop), so
+P2's τ and P4's random update times are delivered by the bus, never faked inside a controller.
 
 A closed bus
 ------------
