@@ -88,6 +88,18 @@ def test_reports_printed_in_the_order_given_and_an_index(both):
     assert "ex_a/report.html" in (par / "index.html").read_text()
 
 
+def test_the_estimate_the_pool_orders_by_needs_no_earlier_run():
+    """Longest first (LPT) from what the files say: the camera's frames make P1 costlier than on
+    true poses, and P4's 1200 periods × 10 runs than P1's 100 × 10."""
+    from hil.experiment import load_experiment
+    from hil.run_many import estimated_cost_s
+
+    cost = {name: estimated_cost_s(load_experiment(ROOT / "experiments" / f"{name}.yaml"))
+            for name in ("p1_formation", "p1_formation_camera", "p4_formation_linear")}
+    assert cost["p1_formation_camera"] > cost["p1_formation"]
+    assert cost["p4_formation_linear"] > cost["p1_formation"]
+
+
 @pytest.mark.parametrize("args, message", [
     (["--jobs", "0"], "argument --jobs: 0: at least 1 experiment at a time"),
     (["--jobs", "two"], "argument --jobs: 'two' is not an integer"),
