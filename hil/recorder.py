@@ -21,7 +21,7 @@ import operator
 import os
 import struct
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import IO, Any, Protocol
 
@@ -437,22 +437,36 @@ def _to_float(value: str) -> float:
         return math.nan
 
 
+def _column(values: Iterable[str]) -> np.ndarray:
+    """One column as floats (empty or text cells: NaN); ``float`` over the whole column at C
+    speed when every cell is a number, the same values either way."""
+    cells = list(values)
+    try:
+        return np.asarray(list(map(float, cells)), dtype=float)
+    except ValueError:
+        return np.asarray([_to_float(v) for v in cells], dtype=float)
+
+
 def read_table(path: Path) -> dict[str, dict[str, np.ndarray]]:
     """A CSV table per robot: column → array (numbers; text columns are left out)."""
-    per_robot: dict[str, dict[str, list[float]]] = {}
     if not path.exists():
         return {}
     with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
+        reader = csv.reader(fh)
+        header = next(reader, None)
+        if header is None:
+            return {}
+        width = len(header)
+        at = header.index("robot") if "robot" in header else None
+        rows: dict[str, list[list[str]]] = {}
         for row in reader:
-            robot = row.get("robot", "")
-            cols = per_robot.setdefault(robot, {})
-            for key, value in row.items():
-                if key == "robot" or key is None:
-                    continue
-                cols.setdefault(key, []).append(_to_float(value))
-    return {r: {k: np.asarray(v, dtype=float) for k, v in cols.items()}
-            for r, cols in per_robot.items()}
+            if len(row) != width:  # missing cells are empty, cells beyond the header dropped
+                row = (row + [""] * width)[:width]
+            rows.setdefault(row[at] if at is not None else "", []).append(row)
+    return {robot: {key: _column(cells)
+                    for key, cells in zip(header, zip(*table, strict=True), strict=True)
+                    if key != "robot"}
+            for robot, table in rows.items()}
 
 
 def read_run(folder: Path, spec: RunSpec) -> RunData:
