@@ -44,7 +44,7 @@ from typing import Any
 
 import can
 import canopen
-from can.interfaces.virtual import VirtualBus
+from can.interfaces.virtual import VirtualBus, channels_lock
 from canopen.objectdictionary import ODVariable
 
 from drivers import cia402 as c
@@ -61,7 +61,20 @@ class SimVirtualBus(VirtualBus):
     """python-can's virtual bus (the same channels: plain virtual buses on one join it) with
     ``send`` as python-can 4.6 has it, except that each receiver's copy of the frame is made by
     ``can.Message`` itself instead of ``copy.deepcopy`` (the same fields, a fresh data buffer,
-    at a fifth of the cost: seven frames per lockstep cycle)."""
+    at a fifth of the cost: seven frames per lockstep cycle); and, with an unbounded receive
+    queue (the default), a ``queue.SimpleQueue``: put and a blocking get with timeout in C on
+    one lock, where ``queue.Queue`` runs a Python Condition (a lock made, waited on and
+    released per blocking get) for every frame a receive thread waits for."""
+
+    def __init__(self, channel: Any = "channel-0", *, rx_queue_size: int = 0,
+                 **kwargs: Any) -> None:
+        super().__init__(channel, rx_queue_size=rx_queue_size, **kwargs)
+        if rx_queue_size:
+            return
+        fast: queue.SimpleQueue[can.Message] = queue.SimpleQueue()
+        with channels_lock:
+            self.channel[self.channel.index(self.queue)] = fast  # type: ignore[call-overload]
+            self.queue = fast  # type: ignore[assignment]
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
