@@ -218,6 +218,11 @@ class TapBus(can.BusABC):
     """A python-can bus wrapping another: every frame sent or received passes ``listeners``
     (a CAN log of the run, the bus-state watcher). Periodic sends (SYNC, heartbeat) run as
     python-can's thread-based tasks over ``send``, so they are logged too.
+
+    ``hold`` hands reception to the control loop: the receive thread (canopen's Notifier)
+    parks at its next read and ``parked`` turns true (``on_park`` is called); from then on only
+    ``take`` reads the bus, until ``release``. A lockstep exchange so reads its TPDOs in its own
+    thread: each thread hand-off (wake-up and GIL transfer) costs tens of µs per cycle.
     """
 
     def __init__(self, inner: can.BusABC) -> None:
@@ -225,8 +230,20 @@ class TapBus(can.BusABC):
         self.listeners: list[can.Listener] = []
         self.tx_listeners: list[can.Listener] = []
         self._lock = threading.Lock()   # senders and the receive thread share the listeners
+        self._gate = threading.Condition()
+        self._held = False
+        self.parked = False             # the receive thread saw the hold: it reads no more
+        self.on_park: Callable[[], None] | None = None
         super().__init__(channel=getattr(inner, "channel_info", "tap"))
         self.channel_info = f"tap({inner.channel_info})"
+
+    def hold(self) -> None:
+        self._held = True
+
+    def release(self) -> None:
+        with self._gate:
+            self._held = self.parked = False
+            self._gate.notify_all()
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)
@@ -239,13 +256,27 @@ class TapBus(can.BusABC):
                 for lst in list(self.tx_listeners):
                     lst.on_message_received(out)
 
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+    def take(self, timeout: float | None) -> can.Message | None:
+        """The next frame received (None: none within ``timeout``), passed to ``listeners``."""
         msg = self.inner.recv(timeout)
         if msg is not None and self.listeners:
             with self._lock:
                 for lst in list(self.listeners):
                     lst.on_message_received(msg)
-        return msg, True
+        return msg
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if not self._held:
+            return self.take(timeout), True
+        with self._gate:                 # held: park (the receive loop comes back each timeout)
+            first = self._held and not self.parked
+            self.parked = self.parked or self._held
+        if first and self.on_park is not None:
+            self.on_park()
+        with self._gate:
+            if self._held:
+                self._gate.wait(timeout)
+        return None, True
 
     @property
     def native_periodic(self) -> bool:
@@ -433,6 +464,7 @@ class Cia402Card(MotionCard):
                 from None
         self.tap = TapBus(inner)
         self.tap.listeners.append(_BusWatch(self._on_bus_problem))
+        self.tap.on_park = self._wake_waiter
         net = canopen.Network(self.tap)
         net.NOTIFIER_CYCLE = 0.05  # lets close() join the receive thread quickly
         net.connect()
@@ -503,9 +535,15 @@ class Cia402Card(MotionCard):
             return DeviceTimeoutError(self.name, f"node {ax.nid}: {what} failed: {exc}")
         return DeviceOperationError(self.name, f"node {ax.nid}: {what} failed: {exc}")
 
+    def _release_rx(self) -> None:
+        """The receive thread reads the bus again (an SDO answer or a boot-up is for it)."""
+        if self.tap is not None:
+            self.tap.release()
+
     def _sdo_read(self, ax: _Axis, index: int, sub: int = 0, fmt: str = "<I") -> int:
         """:raises DeviceOperationError: the drive aborts (the object is missing …).
         :raises DeviceTimeoutError: the drive does not answer within SDO_TIMEOUT."""
+        self._release_rx()
         try:
             data = ax.node.sdo.upload(index, sub)
             size = struct.calcsize(fmt)
@@ -529,6 +567,7 @@ class Cia402Card(MotionCard):
     def _sdo_write(self, ax: _Axis, index: int, value: int, sub: int = 0, fmt: str = "<I") -> None:
         """:raises DeviceOperationError: the drive aborts.
         :raises DeviceTimeoutError: the drive does not answer within SDO_TIMEOUT."""
+        self._release_rx()
         try:
             ax.node.sdo.download(index, sub, struct.pack(fmt, value))
         except Exception as exc:
@@ -760,6 +799,11 @@ class Cia402Card(MotionCard):
                 ax.bootup.set()
         return on_heartbeat
 
+    def _wake_waiter(self) -> None:
+        """The receive thread parked: an exchange waiting for it reads the bus itself now."""
+        with self._cond:
+            self._cond.notify_all()
+
     def _emcy_callback(self, ax: _Axis) -> Callable[[canopen.emcy.EmcyError], None]:
         def on_emcy(err: canopen.emcy.EmcyError) -> None:
             self._on_emcy(ax, err)
@@ -877,12 +921,16 @@ class Cia402Card(MotionCard):
         """
         self._last_exchange = time.monotonic()
         self._loop_armed = True
+        if not self.timer_sync and self.tap is not None:
+            self.tap.hold()   # lockstep: the loop's thread reads its TPDOs (see TapBus)
         self._cycle(wait=not self.timer_sync)
 
     def idle(self) -> None:
         """The control loop pauses on purpose (between move_to and a run): the host heartbeat no
-        longer waits for exchanges until the next ``exchange``."""
+        longer waits for exchanges until the next ``exchange``, the receive thread reads the bus
+        again."""
         self._loop_armed = False
+        self._release_rx()
 
     def _cycle(self, wait: bool = True) -> None:
         net = self.network
@@ -909,23 +957,32 @@ class Cia402Card(MotionCard):
                                                     f"for {self.opts.tpdo_timeout_s:g} s")
             return
         deadline = time.monotonic() + self.opts.tpdo_timeout_s
-        with self._cond:
-            self._awaited = before
-            try:
-                while not self._tpdos_in(before):
-                    if self._bus_off:
-                        raise DeviceOperationError(self.name, self._bus_problem)
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        self.tpdo_timeouts += 1
-                        late = [str(ax.nid) for ax, b in zip(self.axes, before, strict=True)
-                                if not (ax.rx[0] > b[0] and ax.rx[1] > b[1])]
-                        raise DeviceTimeoutError(self.name, f"node {', '.join(late)}: no TPDO "
-                                                            f"within {self.opts.tpdo_timeout_s:g}"
-                                                            " s after SYNC")
-                    self._cond.wait(left)
-            finally:
-                self._awaited = None
+        tap = self.tap
+        while True:
+            with self._cond:
+                if self._tpdos_in(before):
+                    return
+                if self._bus_off:
+                    raise DeviceOperationError(self.name, self._bus_problem)
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.tpdo_timeouts += 1
+                    late = [str(ax.nid) for ax, b in zip(self.axes, before, strict=True)
+                            if not (ax.rx[0] > b[0] and ax.rx[1] > b[1])]
+                    raise DeviceTimeoutError(self.name, f"node {', '.join(late)}: no TPDO "
+                                                        f"within {self.opts.tpdo_timeout_s:g}"
+                                                        " s after SYNC")
+                if tap is None or not tap.parked:   # the receive thread delivers them
+                    self._awaited = before
+                    try:
+                        self._cond.wait(left)
+                    finally:
+                        self._awaited = None
+                    continue
+            msg = tap.take(left)                    # held: read here, as the Notifier would
+            if msg is not None:
+                for lst in net.listeners:
+                    lst.on_message_received(msg)
 
     def _poll(self) -> None:
         """One SYNC cycle while waiting on a drive, then, when no statusword moved, POLL_S before
@@ -1261,6 +1318,7 @@ class Cia402Card(MotionCard):
             self._hb_thread.join(1.0)
             self._hb_thread = None
         self._stop_sync()
+        self._release_rx()
         net, self.network = self.network, None
         self._monitoring = False
         if net is not None:

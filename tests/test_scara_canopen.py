@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 
 import can
 import pytest
@@ -132,6 +133,27 @@ def test_torque_is_a_16_bit_code_on_the_wire_and_reaches_the_plant(arm):
     big = dev.apply({"tau1_nm": 1e3, "tau2_nm": -1e3})
     assert big["tau1_nm"] == pytest.approx(max1 * rated1 / 1e6)
     assert big["tau1_nm"] <= plant.params.tau_max1_nm
+
+
+def test_lockstep_exchanges_read_their_tpdos_in_the_loops_thread(arm):
+    """In lockstep the receive thread hands the bus to the exchange (no thread hand-off per
+    cycle) and takes it back for SDO (whose answers it delivers) and when the loop idles."""
+    dev, _, plant = arm
+    card, tap = dev.card, dev.card.tap
+    for _ in range(5):
+        dev.apply({"tau1_nm": 0.1, "tau2_nm": 0.0})
+        plant.step(0.005)
+    assert tap.parked
+    fed = card.axes[0].rx[0]
+    assert card._sdo_read(card.axes[0], 0x6061, fmt="<b") == 10   # an SDO answer arrives
+    assert not tap.parked
+    dev.apply({"tau1_nm": 0.1, "tau2_nm": 0.0})
+    assert card.axes[0].rx[0] == fed + 1 and card.tpdo_timeouts == 0
+    card.idle()
+    assert not tap.parked
+    heard = card.axes[0].last_heartbeat
+    time.sleep(0.3)                  # heartbeats every 100 ms, no exchange: the thread reads
+    assert card.axes[0].last_heartbeat > heard
 
 
 def test_quick_stop_disable_and_reenable_transcript(arm):
