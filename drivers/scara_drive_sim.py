@@ -210,7 +210,8 @@ class SimulatedDrive:
             c.POSITION_ACTUAL_VALUE: self._counts, c.VELOCITY_ACTUAL_VALUE: self._velocity,
             c.DIGITAL_INPUTS: self._inputs, c.ERROR_CODE: lambda: self.fault_code,
             c.TORQUE_ACTUAL_VALUE: lambda: round(self.applied_nm / self.unit_nm)}
-        self._objs: dict[tuple[int, int], Any] = {}
+        #: (index, sub) → (the stored bytes it was decoded from, None: never written; value)
+        self._decoded: dict[tuple[int, int], tuple[bytes | None, int]] = {}
         #: the PDO mapping taken at NMT start: RPDO layouts by COB-ID, TPDOs with theirs
         self._rpdo_layouts: dict[int, c.PdoLayout | None] = {}
         self._tpdo_plan: list[tuple[Any, c.PdoLayout | None]] = []
@@ -311,15 +312,17 @@ class SimulatedDrive:
         live = self._live.get(index)
         if live is not None:
             return int(live())
-        obj = self._objs.get((index, sub))
-        if obj is None:
-            entry: Any = self.node.object_dictionary[index]
-            obj = self._objs[(index, sub)] = entry if isinstance(entry, ODVariable) \
-                else entry[sub]
-        raw = self.node.data_store.get(index, {}).get(sub)
-        if raw is None:                    # never written: the dictionary's value or default
-            raw = self.node.get_data(index, sub)
-        return int(obj.decode_raw(raw))
+        stored = self.node.data_store.get(index, {}).get(sub)
+        hit = self._decoded.get((index, sub))
+        if hit is not None and hit[0] is stored:  # every write stores a new bytes object
+            return hit[1]
+        entry: Any = self.node.object_dictionary[index]
+        obj = entry if isinstance(entry, ODVariable) else entry[sub]
+        # never written: the dictionary's value or default
+        raw = stored if stored is not None else self.node.get_data(index, sub)
+        value = int(obj.decode_raw(raw))
+        self._decoded[(index, sub)] = (stored, value)
+        return value
 
     # CiA 402 state machine (drive side) -------------------------------------------------------
     def boot(self) -> None:
@@ -492,9 +495,10 @@ class SimulatedDrive:
         else:
             self._torque(0.0)
         self.sync_count += 1
-        self.sw_history.append(self.true_statusword())
-        while len(self.sw_history) > self.b.statusword_lag_syncs:
-            self.sw_history.popleft()
+        if self.b.statusword_lag_syncs:
+            self.sw_history.append(self.true_statusword())
+            while len(self.sw_history) > self.b.statusword_lag_syncs:
+                self.sw_history.popleft()
         self._send_tpdos()
 
     # homing (mode 6) ---------------------------------------------------------------------------
