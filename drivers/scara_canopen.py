@@ -49,9 +49,11 @@ Cycle (``exchange``): RPDO1 per node (controlword 0x6040, target torque 0x6071, 
 0x607A) → SYNC → each drive latches its RPDO, applies the torque and answers TPDO1 (statusword
 0x6041, mode display 0x6061, position 0x6064) and TPDO2 (velocity 0x606C, digital inputs 0x60FD).
 In ``exchange`` mode it returns once every TPDO of that SYNC has arrived (a lockstep run is
-deterministic; one period of transport delay, as on a real CST drive). In ``timer`` mode it queues
-the RPDOs for the next timer SYNC and returns the latest feedback (stale beyond tpdo_timeout_s is
-an error).
+deterministic; one period of transport delay, as on a real CST drive), reading the TPDOs in the
+calling thread: once the loop runs, canopen's receive thread parks and the exchanges read the bus
+(frames between two exchanges, heartbeats, EMCY, are handled at the next one); it reads again for
+SDO, when the loop idles and at close. In ``timer`` mode it queues the RPDOs for the next timer
+SYNC and returns the latest feedback (stale beyond tpdo_timeout_s is an error).
 
 Protection on the drive side: the host produces a heartbeat; every drive consumes it (0x1016) and
 quick-stops when it stops (0x6007); in timer mode the heartbeat stops when the control loop has not
@@ -221,8 +223,8 @@ class TapBus(can.BusABC):
 
     ``hold`` hands reception to the control loop: the receive thread (canopen's Notifier)
     parks at its next read and ``parked`` turns true (``on_park`` is called); from then on only
-    ``take`` reads the bus, until ``release``. A lockstep exchange so reads its TPDOs in its own
-    thread: each thread hand-off (wake-up and GIL transfer) costs tens of µs per cycle.
+    ``take`` reads the bus, until ``release``. An ``exchange``-mode cycle so reads its TPDOs in
+    its own thread: each thread hand-off (wake-up and GIL transfer) costs up to tens of µs.
     """
 
     def __init__(self, inner: can.BusABC) -> None:
