@@ -635,7 +635,7 @@ class Inbox:
                   ignore: Iterable[str] = ()) -> list[str]:
         """Block until every source (but ``ignore``: agents known dead) has *received* ``tick``
         (lockstep); return the late ones."""
-        skip = set(ignore)
+        skip = set(ignore) if ignore else set()
         with self._lock:
             self._open_window(tick)
         if self._feeds:
@@ -663,6 +663,9 @@ class Inbox:
                         if sch.last_tick < tick and s not in skip]
             return not late
 
+        self._pull()
+        if arrived():  # the usual case: put by this process before the wait
+            return late
         poll_until(self._pull, arrived, timeout_s)
         return late
 
