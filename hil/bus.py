@@ -94,6 +94,8 @@ Message = dict[str, Any]
 RUNNER = "runner"
 #: Kept rejection details per port (beyond, only counted).
 MAX_REJECTION_DETAILS = 256
+#: Keys whose check the recorder's tap keeps (the run's own keys: states, commands, … per robot).
+MAX_CACHED_CHECKS = 4096
 #: Samples of the next tick held per source before the run reaches it.
 MAX_HELD_PER_SOURCE = 8
 #: A pulled subscription's channel (samples per key between two pulls; a ring: an agent that
@@ -708,6 +710,7 @@ class RunBus:
         finally:
             self._remove_dictionary()  # read at open; no need to leave it on disk
         self._publishers: dict[str, Any] = {}
+        self._checks: dict[str, Check | None] = {}
 
     def _open(self, chosen: bool) -> Any:
         """The router's session. A port this bus chose may be taken between ``free_port`` and
@@ -807,9 +810,16 @@ class RunBus:
             pub.put(payload, attachment=attachment)
 
     def check(self, sample: zenoh.Sample) -> str | None:
-        """Why ``sample`` is not one of this run's (None when it is): for the recorder's tap."""
-        return check_sample(self.endpoints, self.prefix, str(sample.key_expr),
-                            sample.payload.to_bytes(), _attachment(sample))
+        """Why ``sample`` is not one of this run's (None when it is): for the recorder's tap
+        (its check per key found once: the tap sees the same few keys every tick)."""
+        key_expr = str(sample.key_expr)
+        if key_expr in self._checks:
+            check = self._checks[key_expr]
+        else:
+            check = sample_check(self.endpoints, self.prefix, key_expr)
+            if len(self._checks) < MAX_CACHED_CHECKS:  # a client inventing keys grows no cache
+                self._checks[key_expr] = check
+        return None if check is None else check(sample.payload.to_bytes(), _attachment(sample))
 
     def close(self) -> None:
         if self._closed:
