@@ -18,7 +18,7 @@ description: >
 # Control period 5 ms (ours: the paper does not give its LabVIEW loop rate). It is well inside the
 # 1-10 ms band of a PC motion-card loop, 20x faster than the closed loop's ~15 rad/s bandwidth,
 # and keeps a lockstep run cheap: 6000 ticks per controller, each crossing Zenoh and one CAN
-# SYNC cycle (~0.7 ms of CAN work per tick on the CI machine).
+# SYNC cycle (≈ 0.15–0.3 ms of CAN work per tick on a 2-core machine, benchmarks/bench_scara.py).
 period_s: 0.005
 duration_s: 30
 seed: 3
