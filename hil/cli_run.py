@@ -51,6 +51,11 @@ def register(sub: Any) -> None:
                           "CPU count on the simulated backend; 1 with --realtime, and the only "
                           "choice with --backend hardware or --live); their reports are "
                           "printed in the order given, their metrics are those of --jobs 1")
+    run.add_argument("--cpu", type=_cpu_arg, metavar="N",
+                     help="pin the run's process to CPU N (Linux; with --jobs 1): in lockstep "
+                          "a period's hand-offs between threads (the runner, a fake's own "
+                          "thread) then wake no idle CPU, e.g. P3 through CAN 8x -> 13x real "
+                          "time on a 2-core VM")
     run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                      help="progress bar (default: only on a terminal)")
     run.add_argument("--live", nargs="?", const=DEFAULT_LIVE, metavar="HOST:PORT",
@@ -103,6 +108,7 @@ _seed = _ranged(int, lambda v: 0 <= v < 2 ** 63, "{} is not in 0 … 2**63 - 1")
 _positive_int = _ranged(int, lambda v: v >= 1, "{} is not >= 1")
 _positive_float = _ranged(float, lambda v: 0 < v < 1e6, "{} is not in (0, 1e6)")
 _jobs_arg = _ranged(int, lambda v: v >= 1, "{}: at least 1 experiment at a time")
+_cpu_arg = _ranged(int, lambda v: v >= 0, "{} is not a CPU number (0, 1, …)")
 
 
 def _n_workers(args: argparse.Namespace, n_experiments: int) -> int:
@@ -116,7 +122,15 @@ def _n_workers(args: argparse.Namespace, n_experiments: int) -> int:
                        "robots or its live server are shared by them)")
     else:
         wanted = args.jobs
-    return min(wanted, n_experiments)
+    n = min(wanted, n_experiments)
+    if args.cpu is not None:
+        from hil.affinity import check_cpu
+
+        check_cpu(args.cpu)  # before any result folder is made
+    if args.cpu is not None and n > 1:
+        raise HilError(f"--cpu {args.cpu} pins one process: it takes --jobs 1 (here {n} "
+                       "experiments would run at once)")
+    return n
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -152,7 +166,8 @@ def _job(args: argparse.Namespace, exp: Experiment, n_experiments: int, n_worker
                          lab=args.lab, progress=progress, overwrite=args.overwrite,
                          live=args.live, agents=args.agents,
                          agent_processes=args.agent_processes,
-                         join_timeout_s=args.join_timeout, bus_watch=args.bus_watch)
+                         join_timeout_s=args.join_timeout, bus_watch=args.bus_watch,
+                         cpu=args.cpu)
     return Job(path=exp.path, study=study_of(exp), options=options, plots=not args.no_plots,
                cost_s=estimated_cost_s(exp))
 

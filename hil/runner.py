@@ -29,6 +29,7 @@ from drivers.base import Device
 from drivers.errors import DeviceError, SafetyStop
 from drivers.factory import open_device
 from hil import control_file
+from hil.affinity import pinned
 from hil.agent_host import AgentHost, Answer
 from hil.agent_proc import AgentProcesses, groups_of
 from hil.bus import (
@@ -87,6 +88,8 @@ class RunOptions:
     #: turned away: no cost per sample), ``acl`` (also puts the ACL drops: zenoh then traces
     #: every message it checks, a cost per sample), or ``off``.
     bus_watch: str = "logins"
+    #: Pin the run's process to this CPU (hil/affinity.py; None: not).
+    cpu: int | None = None
 
 
 @dataclass
@@ -318,7 +321,7 @@ class Runner:
         outcomes: list[RunOutcome] = []
         status = "completed"
         self._write_summary(outcomes, "running", partial=True)
-        with _Guardian(out / "summary.json"), self.interrupt.installed():
+        with _Guardian(out / "summary.json"), self.interrupt.installed(), pinned(self.opts.cpu):
             for spec in self.exp.study.runs():
                 going = RunOutcome(spec, "running", self.opts.out / spec.label)
                 self._write_summary([*outcomes, going], "running", partial=True)
