@@ -51,11 +51,6 @@ def register(sub: Any) -> None:
                           "CPU count on the simulated backend; 1 with --realtime, and the only "
                           "choice with --backend hardware or --live); their reports are "
                           "printed in the order given, their metrics are those of --jobs 1")
-    run.add_argument("--cpu", type=_cpu_arg, metavar="N",
-                     help="pin the run's process to CPU N (Linux; with --jobs 1): in lockstep "
-                          "a period's hand-offs between threads (the runner, a fake's own "
-                          "thread) then wake no idle CPU, e.g. P3 through CAN 8x -> 13x real "
-                          "time on a 2-core VM")
     run.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                      help="progress bar (default: only on a terminal)")
     run.add_argument("--live", nargs="?", const=DEFAULT_LIVE, metavar="HOST:PORT",
@@ -63,6 +58,21 @@ def register(sub: Any) -> None:
                           "arena, camera, events, states, commands (default "
                           f"{DEFAULT_LIVE}; give a lab host's address to serve beyond this "
                           "machine; port 0: any free port, printed)")
+    _placement_options(run)
+    run.set_defaults(func=_run)
+
+    rep = sub.add_parser("report", help="recompute metrics, checks and plots of a result folder",
+                         description="Regenerate summary.json's metrics and checks, the "
+                                     "plots and report.html from a result folder's recorded "
+                                     "tables. A folder of experiments (what `hil run A B "
+                                     "--out DIR` writes) gets each redone and an index.html.")
+    rep.add_argument("folder", type=Path, help="an experiment's result folder, or a folder of "
+                                               "them")
+    rep.set_defaults(func=_report)
+
+
+def _placement_options(run: Any) -> None:
+    """Where a run's agents and threads go."""
     run.add_argument("--agents", choices=("inline", "process", "external"), default="inline",
                      help="where the robots' agents run: in this process (default), one `hil "
                           "agent` process per robot started here (process), or started by hand "
@@ -76,16 +86,11 @@ def register(sub: Any) -> None:
                      help="which refusals of the run's router become events: sessions turned "
                           "away (logins, default: no cost per sample), also puts its ACL drops "
                           "(acl: zenoh then traces every message, a cost per sample), or none")
-    run.set_defaults(func=_run)
-
-    rep = sub.add_parser("report", help="recompute metrics, checks and plots of a result folder",
-                         description="Regenerate summary.json's metrics and checks, the "
-                                     "plots and report.html from a result folder's recorded "
-                                     "tables. A folder of experiments (what `hil run A B "
-                                     "--out DIR` writes) gets each redone and an index.html.")
-    rep.add_argument("folder", type=Path, help="an experiment's result folder, or a folder of "
-                                               "them")
-    rep.set_defaults(func=_report)
+    run.add_argument("--cpu", type=_cpu_arg, metavar="N",
+                     help="pin the run's process to CPU N (Linux; with --jobs 1): in lockstep "
+                          "a period's hand-offs between threads (the runner, a fake's own "
+                          "thread) then wake no idle CPU, e.g. P3 through CAN 8x -> 13x real "
+                          "time on a 2-core VM")
 
 
 def _ranged(kind: Callable[[str], Any], ok: Callable[[Any], bool], why: str
