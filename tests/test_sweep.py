@@ -144,8 +144,13 @@ def test_sweep_json_says_which_jobs_are_done_when_stopped(tmp_path):
     assert 1 <= len(done) < 8
     assert all(j["status"] in ("completed", "interrupted", "pending", "cancelled")
                for j in sweep["jobs"])
+    # a run's metrics count once it completed, even in the job the stop interrupted after it
+    ran = [j for j in sweep["jobs"] if any(
+        r["run"] == "straight-proportional" and r["status"] == "completed"
+        for r in j.get("runs", []))]
+    assert len(ran) >= len(done)
     assert sweep["aggregate"]["base"]["runs"]["straight-proportional"]["metrics"][
-        "rms_gap_error_m"]["n"] == len(done)
+        "rms_gap_error_m"]["n"] == len(ran)
 
 
 def _gone(pid: int) -> bool:
