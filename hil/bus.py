@@ -637,7 +637,7 @@ class Inbox:
                   ignore: Iterable[str] = ()) -> list[str]:
         """Block until every source (but ``ignore``: agents known dead) has *received* ``tick``
         (lockstep); return the late ones."""
-        skip = set(ignore) if ignore else set()
+        skip = set(ignore)
         with self._lock:
             self._open_window(tick)
         if self._feeds:
@@ -665,9 +665,6 @@ class Inbox:
                         if sch.last_tick < tick and s not in skip]
             return not late
 
-        self._pull()
-        if arrived():  # the usual case: put by this process before the wait
-            return late
         poll_until(self._pull, arrived, timeout_s)
         return late
 
@@ -803,11 +800,7 @@ class RunBus:
     def put(self, key: str, msg: Mapping[str, Any]) -> None:
         pub, sign = self._publisher(key)
         payload = encode(msg)
-        attachment = sign(payload)
-        if attachment is None:
-            pub.put(payload)
-        else:
-            pub.put(payload, attachment=attachment)
+        pub.put(payload, attachment=sign(payload))
 
     def check(self, sample: zenoh.Sample) -> str | None:
         """Why ``sample`` is not one of this run's (None when it is): for the recorder's tap

@@ -132,9 +132,9 @@ def _n_workers(args: argparse.Namespace, n_experiments: int) -> int:
         from hil.affinity import check_cpu
 
         check_cpu(args.cpu)  # before any result folder is made
-    if args.cpu is not None and n > 1:
-        raise HilError(f"--cpu {args.cpu} pins one process: it takes --jobs 1 (here {n} "
-                       "experiments would run at once)")
+        if n > 1:
+            raise HilError(f"--cpu {args.cpu} pins one process: it takes --jobs 1 (here {n} "
+                           "experiments would run at once)")
     return n
 
 

@@ -678,7 +678,7 @@ class Runner:
         done = k if not lockstep or last else k - 1
         first = done - 1 if lockstep and last else done  # lockstep's last tick completes two
         for tick in range(max(first, 0), done + 1):
-            ok = tap.wait_counts(tick, dict(self._sent_at.get(tick, {})),
+            ok = tap.wait_counts(tick, self._sent_at.get(tick, {}),
                                  wait_s if lockstep else self.exp.period_s)
             if not ok and lockstep:
                 raise BusTimeoutError(f"bus: the recorder did not receive tick {tick}")

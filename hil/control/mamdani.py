@@ -9,6 +9,7 @@ output is the middle of the output universe (MATLAB's convention).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -46,17 +47,11 @@ class MF:
 
     def __call__(self, x: ArrayLike) -> Array:
         x = np.asarray(x, dtype=float)
-        p = self.params
-        if self.kind == "gauss":
-            return np.asarray(np.exp(-0.5 * ((x - p[0]) / p[1]) ** 2))
-        a, b, c, d = self.corners()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rise = np.where(b > a, (x - a) / (b - a), 1.0)
-            fall = np.where(d > c, (d - x) / (d - c), 1.0)
-        y = np.minimum(rise, fall)
-        y = np.where((x < a) | (x > d), 0.0, y)
-        y = np.where((x >= b) & (x <= c), 1.0, y)
-        return np.asarray(np.clip(y, 0.0, 1.0))
+        return self._bank(x.reshape(1, -1)).reshape(x.shape)
+
+    @functools.cached_property
+    def _bank(self) -> _SetBank:
+        return _SetBank([self])
 
     def corners(self) -> tuple[float, ...]:
         """A ``tri`` or ``trap`` set as the trapezoid (a, b, c, d)."""
@@ -65,8 +60,8 @@ class MF:
 
 
 class _SetBank:
-    """Many sets evaluated at once, element by element as ``MF.__call__`` does (the same
-    numbers): a dozen numpy calls for all the sets instead of a dozen per set."""
+    """Sets evaluated at once, element by element (one set's ``MF.__call__`` is a bank of
+    one): a dozen numpy calls for all the sets of a system instead of a dozen per set."""
 
     def __init__(self, sets: Sequence[MF]) -> None:
         self.linear = [i for i, mf in enumerate(sets) if mf.kind != "gauss"]
